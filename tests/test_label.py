@@ -156,6 +156,13 @@ def test_c_mujoco_backend_writes_the_same_schema_and_agrees_with_mjx(labelled, t
     agree += int(np.sum(a_c["label"] == a_m["label"]))
     total += len(a_c["label"])
   assert agree / total >= 0.95, (agree, total)
+  # Two scenes on two worker processes at once (one pool for the job) = one process, scene by scene.
+  serial = label_scenes(SCENES, tmp_path / "serial", SETTINGS, seed=7,
+                        job=dataclasses.replace(job, processes=1), progress=False)
+  for p_pool, p_one in zip(paths, serial):
+    a_pool, a_one = read_shard(p_pool)[0], read_shard(p_one)[0]
+    for k in a_one:
+      np.testing.assert_array_equal(a_pool[k], a_one[k], err_msg=k)
   with pytest.raises(ValueError, match="backend"):
     LabelJob(backend="bullet")
 

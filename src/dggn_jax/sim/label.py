@@ -124,8 +124,13 @@ def _pose_dict(p: ObjectPose) -> dict:
 
 
 def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
-                gripper: GripperSpec = GripperSpec(), devices=None) -> tuple[dict, dict]:
-  """Label one scene; returns (shard arrays, shard metadata) as ``dggn_jax.data.schema`` says."""
+                gripper: GripperSpec = GripperSpec(), devices=None,
+                processes: int | None = None) -> tuple[dict, dict]:
+  """Label one scene; returns (shard arrays, shard metadata) as ``dggn_jax.data.schema`` says.
+
+  ``processes`` overrides ``job.processes`` for the C MuJoCo backend (the labels do not depend on
+  it; ``label_scenes`` passes 1 when it already runs one scene per worker process).
+  """
   scene_id, asset, pose = scene
   sseed = shard_seed(seed, scene_id)
   rng = np.random.default_rng(sseed)
@@ -137,7 +142,7 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
   if not len(actions):
     res = {"success": np.zeros(0, bool), "valid": np.zeros(0, bool), "in_collision": np.zeros(0, bool)}
   elif job.backend == "mujoco":
-    res = run_reference(tm, actions, processes=job.processes or None)
+    res = run_reference(tm, actions, processes=processes or job.processes or None)
   else:
     res = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)(actions)
   dropped = np.zeros(0, np.int64)
@@ -202,8 +207,7 @@ def label_scenes(scenes: Sequence[Scene], out_dir, settings: TrialSettings = LAB
              dynamic_ncols=True)
   done = succ = kept = 0
   start = time.perf_counter()
-  for scene, path in todo:
-    arrays, meta = label_scene(scene, settings, seed, job, gripper, devices)
+  for path, (arrays, meta) in _labelled(todo, settings, seed, job, gripper, devices):
     write_shard(path, arrays, meta)
     done += draws
     succ += meta["counts"]["successes"]
@@ -213,3 +217,29 @@ def label_scenes(scenes: Sequence[Scene], out_dir, settings: TrialSettings = LAB
     bar.set_postfix(grasps_per_s=f"{rate:.0f}", success=f"{succ / max(kept, 1):.3f}")
   bar.close()
   return paths
+
+
+def _label_one(args):
+  scene, path, settings, seed, job, gripper = args
+  return path, label_scene(scene, settings, seed, job, gripper, processes=1)
+
+
+def _labelled(todo, settings, seed, job, gripper, devices):
+  """(path, (arrays, meta)) of every scene to do, as each finishes.
+
+  MJX labels scene after scene (each batch fills the devices). C MuJoCo with several processes
+  labels whole scenes in parallel, one per worker of one pool that lives for the whole job (a pool
+  per scene would pay the workers' start-up, about a second each, for every scene; and a scene's
+  seed sampling and settling are serial work that this spreads over the cores too). Each shard's
+  labels depend on its own seed alone, so the order of completion does not change them.
+  """
+  import multiprocessing as mp
+  import os
+  procs = job.processes or os.cpu_count() or 1
+  if job.backend != "mujoco" or procs == 1 or len(todo) < 2:
+    for scene, path in todo:
+      yield path, label_scene(scene, settings, seed, job, gripper, devices)
+    return
+  ctx = mp.get_context("spawn")  # no fork of a process that has started JAX's threads
+  with ctx.Pool(min(procs, len(todo))) as pool:
+    yield from pool.imap_unordered(_label_one, [(sc, p, settings, seed, job, gripper) for sc, p in todo])

@@ -126,11 +126,21 @@ def grasp_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 def antipodal_seeds(tm: TrialModel, asset: ObjectAsset, num_seeds: int, rng: np.random.Generator, *,
                     samples_per_round: int = 512, max_rounds: int = 8, approach_angles: int = 8,
                     max_approach_up: float = math.sin(math.radians(15.0)),
-                    width_margin: float = 0.01) -> np.ndarray:
+                    width_margin: float = 0.01,
+                    depth_offsets: tuple[float, ...] = (0.0, 0.01, 0.02),
+                    max_tries_per_seed: int = 50) -> np.ndarray:
   """Up to ``num_seeds`` collision-free antipodal seed grasps (k, 6) for the static scene of ``tm``.
 
+  ``depth_offsets`` (m): how far the hand may be pulled back along its approach so that the contacts
+  sit nearer the fingertips, tried in order (0 first: the contacts at the pads' centres). Shallow
+  objects need it: a plate's rim or a lid's knob is lower than half a finger, so a centred grasp
+  puts the fingertips into the table or the lid.
+
   World-frame actions (x, y, z, euler xyz). Fewer than ``num_seeds`` (possibly 0) come back when
-  ``max_rounds`` of ``samples_per_round`` surface samples do not yield enough; the caller decides.
+  ``max_rounds`` of ``samples_per_round`` surface samples, or ``max_tries_per_seed * num_seeds``
+  antipodal pairs, do not yield enough; the caller decides. (A plate lying flat gives thousands of
+  pairs across its thin wall, all with a near-vertical closing axis, and every one puts the 20 cm
+  palm into the table: measured, 0 seeds; the cap keeps that at about a second, not 30.)
   """
   if num_seeds < 1:
     raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
@@ -140,20 +150,27 @@ def antipodal_seeds(tm: TrialModel, asset: ObjectAsset, num_seeds: int, rng: np.
     raise ValueError(f"width_margin {width_margin} leaves no opening of {tm.gripper.max_opening}")
   check = mujoco.MjData(tm.check_model)
   seeds: list[np.ndarray] = []
+  tries = 0
   for _ in range(max_rounds):
     p, q, _, _ = antipodal_pairs(verts, faces, samples_per_round, rng, friction=asset.friction,
                                  max_width=max_width)
     for i in rng.permutation(len(p)):
+      tries += 1
+      if tries > max_tries_per_seed * num_seeds:  # an object this gripper cannot take (a plate)
+        return np.stack(seeds) if seeds else np.zeros((0, 6))
       centre, axis = 0.5 * (p[i] + q[i]), q[i] - p[i]
       offset = rng.uniform(0.0, 2 * math.pi / approach_angles)
       ok = []
-      for k in range(approach_angles):
-        R = grasp_rotation(axis, offset + 2 * math.pi * k / approach_angles)
-        if R[2, 2] > max_approach_up:
-          continue
-        action = np.concatenate([centre, mat_to_euler(R)])
-        if not initial_collision(tm, action, check):
-          ok.append(action)
+      for depth in depth_offsets:  # the first depth with a collision-free approach wins
+        for k in range(approach_angles):
+          R = grasp_rotation(axis, offset + 2 * math.pi * k / approach_angles)
+          if R[2, 2] > max_approach_up:
+            continue
+          action = np.concatenate([centre - depth * R[:, 2], mat_to_euler(R)])
+          if not initial_collision(tm, action, check):
+            ok.append(action)
+        if ok:
+          break
       if ok:
         seeds.append(ok[rng.integers(len(ok))])
         if len(seeds) == num_seeds:
