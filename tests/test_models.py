@@ -92,3 +92,39 @@ def test_bad_configs_raise():
     ModelConfig(depth_mode="soft")
   with pytest.raises(ValueError, match="unknown model config"):
     ModelConfig.from_dict({"widthz": 3})
+
+
+def test_upconv_can_be_the_papers_stride2_deconvolution():
+  """UpConv3D (3^3 conv + depth-to-space) reproduces a stride-2, 4^3 transposed convolution when
+  its kernel is filled from the deconvolution's: each output phase takes a 2^3 input neighbourhood."""
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+  from flax import nnx
+  from dggn_jax.models.networks import UpConv3D
+  cin, cout = 3, 2
+  x = jax.random.normal(jax.random.PRNGKey(0), (1, 4, 4, 4, cin))
+  deconv = nnx.ConvTranspose(cin, cout, (4, 4, 4), strides=(2, 2, 2), padding="SAME", rngs=nnx.Rngs(1))
+  ref = deconv(x)
+  up = UpConv3D(cin, cout, rngs=nnx.Rngs(2))
+  # The deconvolution is linear and shift-equivariant: read its kernel off its unit responses.
+  n = 4 * 4 * 4 * cin
+  basis = jnp.eye(n).reshape(n, 4, 4, 4, cin)
+  resp = jax.vmap(lambda b: deconv(b[None]) - deconv.bias[...])(basis)
+  w = np.zeros((3, 3, 3, cin, 8, cout))
+  # output voxel (2i+a, 2j+b, 2k+c) of channel o: read the response of input (i+di, j+dj, k+dk)
+  for a in range(2):
+    for b in range(2):
+      for c in range(2):
+        for di in (-1, 0, 1):
+          for dj in (-1, 0, 1):
+            for dk in (-1, 0, 1):
+              i, j, kk = 1 + di, 1 + dj, 1 + dk  # probe around input voxel (1, 1, 1)
+              for ch in range(cin):
+                idx = ((i * 4 + j) * 4 + kk) * cin + ch
+                w[di + 1, dj + 1, dk + 1, ch, (a * 2 + b) * 2 + c] = resp[idx, 0, 2 + a, 2 + b, 2 + c]
+  up.conv.kernel[...] = jnp.asarray(w.reshape(3, 3, 3, cin, 8 * cout))
+  up.conv.bias[...] = jnp.tile(deconv.bias[...], 8)
+  out = up(x)
+  assert out.shape == ref.shape == (1, 8, 8, 8, cout)
+  np.testing.assert_allclose(out, ref, atol=1e-5)

@@ -21,6 +21,8 @@ class ModelConfig:
   identity_dim: int = 768  # the paper's bottleneck ("identity units")
   shape_widths: tuple[int, ...] = (32, 64, 128, 256, 256)
   decoder_base: int = 4  # the decoder starts from base^3 cells and doubles to the grid resolution
+  # Decoder channels: widths[0] at base^3 (the fully connected layer's output), widths[i] after the
+  # i-th up-convolution; a last one writes the 1-channel occupancy at the grid resolution.
   decoder_widths: tuple[int, ...] = (128, 64, 32)
   state_widths: tuple[int, ...] = (32, 64, 128, 256, 256)
   state_dim: int = 256

@@ -1,7 +1,7 @@
 """DGGN (paper Sec. III-E, Fig. 2) and the baseline CNN, in Flax NNX.
 
 * ShapeNet: residual 2D CNN encoder of RGBD (H, W, 4) + the 4x4 view matrix -> 768-d identity
-  units, averaged over the views of a scene; a 3D deconvolutional decoder -> 32^3 occupancy.
+  units, averaged over the views of a scene; a 3D up-convolutional decoder -> 32^3 occupancy.
   The projector (``dggn_jax.projector``) renders that grid back to depth and silhouette.
 * OutcomeNet: a 2D CNN state encoder of the pre-grasp RGBD + view matrix + 6-DOF action; with
   geometry it also sees the global identity units and a CNN code of the local 48x48 projection
@@ -47,8 +47,30 @@ def _dtype(cfg: ModelConfig):
   return jnp.bfloat16 if cfg.dtype == "bfloat16" else jnp.float32
 
 
+class UpConv3D(nnx.Module):
+  """A stride-2 3D up-convolution as a sub-pixel convolution: a 3^3 convolution to 8 x ``cout``
+  channels, then each voxel's channels spread over its 2 x 2 x 2 children (3D depth-to-space).
+
+  Every output phase of the paper's stride-2, 4^3-kernel deconvolution depends on a 2^3
+  neighbourhood of input voxels, which a 3^3 kernel covers, so this layer can represent that
+  deconvolution exactly (and more). It is used because XLA's CPU backend runs transposed 3D
+  convolutions about 60x slower than this (measured, batch 8, 16^3 x 16 -> 32^3 x 8: 1,886 ms vs
+  33 ms on 2 cores), which made shape training on a laptop impractical; on GPU both are fast.
+  """
+
+  def __init__(self, cin: int, cout: int, *, rngs: nnx.Rngs, dtype=None):
+    self.cout = cout
+    self.conv = nnx.Conv(cin, 8 * cout, (3, 3, 3), rngs=rngs, dtype=dtype)
+
+  def __call__(self, x: jax.Array) -> jax.Array:
+    h = self.conv(x)
+    b, d, hh, w, _ = h.shape
+    h = h.reshape(b, d, hh, w, 2, 2, 2, self.cout).transpose(0, 1, 4, 2, 5, 3, 6, 7)
+    return h.reshape(b, 2 * d, 2 * hh, 2 * w, self.cout)
+
+
 class VoxelDecoder(nnx.Module):
-  """identity (B, D) -> occupancy (B, R, R, R) in [0, 1] by 3D transposed convolutions."""
+  """identity (B, D) -> occupancy (B, R, R, R) in [0, 1] by stride-2 3D up-convolutions."""
 
   def __init__(self, cfg: ModelConfig, *, rngs: nnx.Rngs):
     dt = _dtype(cfg)
@@ -56,13 +78,16 @@ class VoxelDecoder(nnx.Module):
     self.base, self.w0 = b, w0
     self.fc = nnx.Linear(cfg.identity_dim, b ** 3 * w0, rngs=rngs, dtype=dt)
     ups, cin = [], w0
-    for w in cfg.decoder_widths:
-      ups.append(nnx.ConvTranspose(cin, w, (4, 4, 4), strides=(2, 2, 2), rngs=rngs, dtype=dt))
+    for w in cfg.decoder_widths[1:]:
+      ups.append(UpConv3D(cin, w, rngs=rngs, dtype=dt))
       ups.append(ResBlock(w, w, 1, 3, rngs=rngs, dtype=dt))
       cin = w
     self.ups = nnx.List(ups)
     self.norm = nnx.GroupNorm(cin, num_groups=_groups(cin), rngs=rngs, dtype=dt)
-    self.out = nnx.Conv(cin, 1, (3, 3, 3), rngs=rngs, dtype=dt)
+    # The last up-convolution writes the occupancy logits at full resolution, as the paper's last
+    # deconvolution does: no 3^3 convolution runs on the 32^3 grid itself (on CPU each would cost
+    # 0.1-0.25 s per batch of 8; measured).
+    self.out = UpConv3D(cin, 1, rngs=rngs, dtype=dt)
 
   def __call__(self, identity: jax.Array) -> jax.Array:
     h = nnx.relu(self.fc(identity)).reshape(-1, self.base, self.base, self.base, self.w0)
@@ -150,6 +175,22 @@ class DGGN(nnx.Module):
     if freeze_shape:  # stage 2 of the paper: the shape network is fixed
       identity, occupancy = jax.lax.stop_gradient(identity), jax.lax.stop_gradient(occupancy)
     return self.outcome(rgbd, view, action, identity, self.local_view(occupancy, action))
+
+  def predict_grouped(self, rgbd, view, actions) -> jax.Array:
+    """Logits (M, K) of K candidate actions (M, K, 6) per scene view rgbd (M, H, W, 4), view (M, 4, 4).
+
+    The same numbers as ``predict`` on the rows repeated K times, but the shape network runs once
+    per view rather than once per candidate (what a planner scoring many poses needs).
+    """
+    m, k = actions.shape[:2]
+    rep = lambda x: jnp.repeat(x, k, axis=0)
+    flat = actions.reshape(m * k, 6)
+    if self.shape is None:
+      return self.outcome(rep(rgbd), rep(view), flat).reshape(m, k)
+    identity = self.shape.encode(rgbd[:, None], view[:, None])
+    occupancy = self.shape.decoder(identity)
+    logits = self.outcome(rep(rgbd), rep(view), flat, rep(identity), self.local_view(rep(occupancy), flat))
+    return logits.reshape(m, k)
 
 
 def build(cfg: ModelConfig, seed: int = 0):
