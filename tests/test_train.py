@@ -85,3 +85,21 @@ def test_other_config_and_corrupt_checkpoint_are_clear_errors(tmp_path):
       f.write_bytes(b"garbage")
   with pytest.raises(ValueError, match="unreadable"):
     train_stage(train_worker.TINY, train_worker.config(4), data, tmp_path, progress=False)
+
+
+def test_balanced_outcome_batches_draw_both_classes_equally():
+  """10 % successes in the labels: balanced batches are ~50 % successes, plain ones ~10 %."""
+  import jax.numpy as jnp
+  from dggn_jax.train import steps
+  data = train_worker.data()
+  g = data.train_grasps
+  n = int(g.label.shape[0])
+  label = (jnp.arange(n) % 10 == 0).astype(jnp.float32)
+  g = g.replace(label=label)
+  views = jnp.arange(data.views.rgb.shape[1])
+  frac = lambda balanced: float(jnp.mean(steps.sample_outcome_batch(
+      jax.random.PRNGKey(0), data.views, g, views, 4096, balanced)["label"]))
+  assert abs(frac(True) - 0.5) < 0.03 and abs(frac(False) - 0.1) < 0.03
+  one_class = g.replace(label=jnp.zeros(n))
+  out = steps.sample_outcome_batch(jax.random.PRNGKey(1), data.views, one_class, views, 64, True)
+  assert out["label"].shape == (64,) and float(out["label"].sum()) == 0

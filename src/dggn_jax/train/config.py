@@ -22,6 +22,10 @@ class TrainConfig:
   lambda_mask: float = 10.0  # paper's lambda_M (L2 on silhouette)
   train_elevations: tuple[float, ...] = (15.0, 45.0)  # the paper trains on these two only
   freeze_shape: bool = True  # stage 2 as in the paper; False fine-tunes jointly
+  # Outcome stage: draw successes and failures equally often (training and validation). The
+  # labels' natural success rate is low (measured 9-15 %); unbalanced batches teach a classifier
+  # that says 'fail' to everything, which scores 50 % on the balanced evaluation sets.
+  balanced_batches: bool = True
   eval_every: int = 200  # steps between validation passes (an "epoch" here)
   checkpoint_every: int = 200
   log_every: int = 20

@@ -64,7 +64,8 @@ def _sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
   grasps = data.train_grasps if split == "train" else data.val_grasps
   if grasps is None or grasps.label.shape[0] == 0:
     raise ValueError(f"no {split} grasps to train the outcome network on")
-  return lambda key, views_data: steps.sample_outcome_batch(key, views_data, grasps, views, batch)
+  return lambda key, views_data: steps.sample_outcome_batch(key, views_data, grasps, views, batch,
+                                                            cfg.balanced_batches)
 
 
 # Keys that may change between a run and its resumption (a longer schedule, other logging).

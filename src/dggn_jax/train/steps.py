@@ -84,10 +84,24 @@ def sample_shape_batch(key, data: SceneViews, scenes: jax.Array, views: jax.Arra
           "view": take(data.view), "projection": take(data.projection)}
 
 
-def sample_outcome_batch(key, data: SceneViews, grasps: Grasps, views: jax.Array, batch: int):
-  """An outcome batch: ``batch`` grasps, each seen from one random allowed view of its scene."""
+def sample_outcome_batch(key, data: SceneViews, grasps: Grasps, views: jax.Array, batch: int,
+                         balanced: bool = False):
+  """An outcome batch: ``batch`` grasps, each seen from one random allowed view of its scene.
+
+  ``balanced``: successes and failures are drawn with equal probability (each class uniformly
+  within itself; a class that is absent leaves the other uniform), so the classifier is trained
+  for the balanced evaluation sets rather than for the labels' natural success rate.
+  """
   kg, kv = jax.random.split(key)
-  g = jax.random.randint(kg, (batch,), 0, grasps.label.shape[0])
+  n = grasps.label.shape[0]
+  if balanced:
+    pos = grasps.label > 0.5
+    n_pos = jnp.sum(pos)
+    w = jnp.where(pos, 0.5 / jnp.maximum(n_pos, 1), 0.5 / jnp.maximum(n - n_pos, 1))
+    w = jnp.where((n_pos == 0) | (n_pos == n), 1.0 / n, w)
+    g = jax.random.choice(kg, n, (batch,), p=w / jnp.sum(w))
+  else:
+    g = jax.random.randint(kg, (batch,), 0, n)
   s = grasps.scene[g]
   v = views[jax.random.randint(kv, (batch,), 0, views.shape[0])]
   return {"rgbd": preprocess_rgbd(data.rgb[s, v], data.depth[s, v], data.near, data.far),
