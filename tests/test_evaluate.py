@@ -67,3 +67,14 @@ def test_markdown_table_bolds_the_best_and_prints_the_floor():
   md = evaluate.markdown_table({"baseline CNN": {"cup": 60.0, "all": 61.0},
                                 "DGGN": {"cup": 70.0, "all": 71.0}}, "Table I")
   assert "| DGGN | **70.00** | **71.00** |" in md and "| random guess | 50.00 | 50.00 |" in md
+
+
+def test_grouped_view_logits_equal_per_grasp_logits(setup):
+  """view_logits runs the shape network once per scene; the numbers must not change."""
+  data, graphdef, params, _, _ = setup
+  for g in (data.val_grasps, data.train_grasps):
+    v = 3
+    per_grasp = evaluate.outcome_logits(graphdef, params, data.views, g, np.full(len(g.label), v), 16)
+    for batch in (5, 64):
+      np.testing.assert_allclose(evaluate.view_logits(graphdef, params, data.views, g, v, batch),
+                                 per_grasp, atol=1e-4)

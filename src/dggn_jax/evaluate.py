@@ -26,38 +26,83 @@ def _batches(n: int, size: int):
     yield np.arange(i, min(i + size, n))
 
 
-_PREDICT: dict[int, tuple] = {}  # id(graphdef) -> (graphdef, jitted predictor); graphdefs hold dicts
+_JITTED: dict[tuple, tuple] = {}  # (kind, id(graphdef), ...) -> (graphdef, jitted fn); graphdefs hold dicts
+
+
+def _cached_jit(kind: str, graphdef, make, *key):
+  """One jitted function per (kind, model, key), shared by every call (no re-tracing per view)."""
+  k = (kind, id(graphdef)) + key
+  hit = _JITTED.get(k)
+  if hit is None or hit[0] is not graphdef:
+    hit = _JITTED[k] = (graphdef, jax.jit(make()))
+  return hit[1]
 
 
 def _predict_fn(graphdef):
-  """One jitted predictor per model, shared by every call (no re-tracing per view or batch)."""
-  hit = _PREDICT.get(id(graphdef))
-  if hit is None or hit[0] is not graphdef:
-    fn = jax.jit(lambda p, rgbd, view, action: apply(graphdef, p, "predict", rgbd, view, action))
-    hit = _PREDICT[id(graphdef)] = (graphdef, fn)
-  return hit[1]
+  return _cached_jit("predict", graphdef, lambda: lambda p, rgbd, view, action: apply(
+      graphdef, p, "predict", rgbd, view, action))
+
+
+def _grouped_fn(graphdef):
+  return _cached_jit("grouped", graphdef, lambda: lambda p, rgbd, view, actions: apply(
+      graphdef, p, "predict_grouped", rgbd, view, actions))
+
+
+def _pad_to(n: int, batch: int) -> int:
+  """The compiled batch: ``batch``, or n rounded up to a multiple of 8 when fewer (no wasted work)."""
+  return min(batch, -(-n // 8) * 8)
 
 
 def outcome_logits(graphdef, params, views: SceneViews, grasps: Grasps, view_index: np.ndarray,
                    batch: int = 256) -> np.ndarray:
-  """Logits (G,) of every grasp seen from view ``view_index[g]`` of its scene."""
+  """Logits (G,) of every grasp seen from view ``view_index[g]`` of its scene (one row per grasp)."""
   predict = _predict_fn(graphdef)
   scene = np.asarray(grasps.scene)
+  size = _pad_to(len(scene), batch)
   out = []
-  for idx in _batches(len(scene), batch):
+  for idx in _batches(len(scene), size):
     s, v = scene[idx], np.asarray(view_index)[idx]
-    pad = batch - len(idx)  # one compiled shape for every batch
+    pad = size - len(idx)  # one compiled shape for every batch
     s, v, a = (np.concatenate([x, np.repeat(x[:1], pad, 0)]) for x in (s, v, np.asarray(grasps.action)[idx]))
     rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)
     out.append(np.asarray(predict(params, rgbd, views.view[s, v], jnp.asarray(a)))[:len(idx)])
   return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
+def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
+                batch: int = 256) -> np.ndarray:
+  """Logits (G,) of every grasp seen from view ``view`` of its scene; the same numbers as
+  ``outcome_logits`` with a constant view, but the shape network runs once per scene rather than
+  once per grasp (``DGGN.predict_grouped``): scenes x their grasps, ``batch`` grasps per call."""
+  scene = np.asarray(grasps.scene)
+  n = len(scene)
+  if n == 0:
+    return np.zeros(0, np.float32)
+  used, inverse, counts = np.unique(scene, return_inverse=True, return_counts=True)
+  k = int(counts.max())
+  order = np.argsort(inverse, kind="stable")
+  slot = np.empty(n, np.int64)
+  slot[order] = np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)
+  actions = np.zeros((len(used), k, 6), np.float32)
+  actions[inverse, slot] = np.asarray(grasps.action, np.float32)
+  m = max(1, min(len(used), batch // k))
+  fn = _grouped_fn(graphdef)
+  out = np.zeros((len(used), k), np.float32)
+  for idx in _batches(len(used), m):
+    rows = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
+    s = used[rows]
+    rgbd = preprocess_rgbd(views.rgb[s, view], views.depth[s, view], views.near, views.far)
+    out[idx] = np.asarray(fn(params, rgbd, views.view[s, view], jnp.asarray(actions[rows])))[:len(idx)]
+  return out[inverse, slot]
+
+
 def outcome_table(graphdef, params, views: SceneViews, grasps: Grasps, scene_categories,
-                  view_angles: np.ndarray, elevations=(15.0, 30.0, 45.0, 60.0), batch: int = 256) -> dict:
+                  view_angles: np.ndarray, elevations=(15.0, 30.0, 45.0, 60.0), batch: int = 256,
+                  azimuths: int | None = None) -> dict:
   """{elevation: {category: accuracy %, ..., "all": %}} over all azimuths at each elevation.
 
   scene_categories: (S,) category of each scene; view_angles: (V, 2) azimuth, elevation degrees.
+  azimuths: classify from this many of each elevation's views, spread evenly (default all).
   """
   cats = np.asarray(scene_categories)[np.asarray(grasps.scene)]
   labels = np.asarray(grasps.label) > 0.5
@@ -66,9 +111,13 @@ def outcome_table(graphdef, params, views: SceneViews, grasps: Grasps, scene_cat
     view_ids = np.nonzero(np.isclose(view_angles[:, 1], el))[0]
     if len(view_ids) == 0:
       raise ValueError(f"no views at elevation {el} (have {sorted(set(view_angles[:, 1]))})")
+    if azimuths is not None:
+      if azimuths < 1:
+        raise ValueError(f"azimuths must be >= 1, got {azimuths}")
+      view_ids = view_ids[np.linspace(0, len(view_ids), min(azimuths, len(view_ids)), endpoint=False).astype(int)]
     correct = np.zeros(len(labels))
     for v in view_ids:
-      logits = outcome_logits(graphdef, params, views, grasps, np.full(len(labels), v), batch)
+      logits = view_logits(graphdef, params, views, grasps, int(v), batch)
       correct += (logits > 0) == labels
     acc = correct / len(view_ids)
     row = {c: float(100 * acc[cats == c].mean()) for c in CATEGORIES if np.any(cats == c)}
@@ -77,19 +126,13 @@ def outcome_table(graphdef, params, views: SceneViews, grasps: Grasps, scene_cat
   return table
 
 
-def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, voxels: np.ndarray,
-                  view_ids, batch: int = 16) -> dict:
-  """Single-view shape quality: voxel IoU vs ground truth, and the projection's depth/mask error.
-
-  voxels: (S, R, R, R) ground truth; view_ids: the views to reconstruct from (each scene, each view).
-  Returns the mean voxel IoU and mean foreground depth L1 (m) over scenes x views.
-  """
+def _shape_metrics(graphdef, model_cfg: ModelConfig, near: float, far: float):
+  """(params, rgb, depth, view, proj, gt) -> per-scene voxel IoU and foreground depth L1."""
   grid = model_cfg.voxel_grid
-  H, W = views.depth.shape[-2:]
 
-  @jax.jit
   def run(p, rgb, depth, view, proj, gt):
-    rgbd = preprocess_rgbd(rgb, depth, views.near, views.far)[:, None]
+    H, W = depth.shape[-2:]
+    rgbd = preprocess_rgbd(rgb, depth, near, far)[:, None]
     occ = apply(graphdef, p, "shape", rgbd, view[:, None])
     pred, true = occ > 0.5, gt > 0.5
     iou = jnp.sum(pred & true, (1, 2, 3)) / jnp.maximum(jnp.sum(pred | true, (1, 2, 3)), 1)
@@ -99,12 +142,25 @@ def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, v
                                num_samples=model_cfg.num_samples, depth_mode="hard")
 
     out = jax.vmap(one)(occ, view, proj)
-    fg = (out.mask > 0.5) & (depth < views.far - 1e-4)
+    fg = (out.mask > 0.5) & (depth < far - 1e-4)
     l1 = jnp.sum(jnp.abs(out.depth - depth) * fg, (1, 2)) / jnp.maximum(jnp.sum(fg, (1, 2)), 1)
     return iou, l1
 
+  return run
+
+
+def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, voxels: np.ndarray,
+                  view_ids, batch: int = 16) -> dict:
+  """Single-view shape quality: voxel IoU vs ground truth, and the projection's depth/mask error.
+
+  voxels: (S, R, R, R) ground truth; view_ids: the views to reconstruct from (each scene, each view).
+  Returns the mean voxel IoU and mean foreground depth L1 (m) over scenes x views.
+  """
+  run = _cached_jit("shape", graphdef, lambda: _shape_metrics(graphdef, model_cfg, views.near, views.far),
+                    repr(model_cfg), float(views.near), float(views.far))
   ious, l1s = [], []
   S = views.rgb.shape[0]
+  batch = _pad_to(S, batch)
   for v in view_ids:
     for idx in _batches(S, batch):
       pad = batch - len(idx)
