@@ -1,7 +1,7 @@
 """The ``dggn`` command. Each stage registers its subcommand here; the work lives in the library.
 
-A subcommand module exposes ``register(subparsers)``, which adds its parser and sets
-``func=callable(args) -> int``. Modules are imported only when their subcommand runs (``--help``
+A subcommand module exposes ``register(subparsers)`` (or the function named after a colon,
+``module:function``), which adds its parser and sets ``func=callable(args) -> int``. Modules are imported only when their subcommand runs (``--help``
 stays fast and a broken optional stage cannot break the others).
 """
 
@@ -19,6 +19,14 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "render": ("dggn_jax.render_cli", "render RGBD + silhouette of a set's scenes from the 32-view rig"),
     "label": ("dggn_jax.sim.cli", "label perturbed grasps of a set's scenes in batched MJX"),
     "train": ("dggn_jax.train.cli", "train the shape network (stage 1), DGGN or the baseline (stage 2)"),
+    "evaluate": ("dggn_jax.pipeline_cli:register_evaluate",
+                 "outcome accuracy by category x elevation (Tables I-II) and shape IoU"),
+    "plan": ("dggn_jax.pipeline_cli:register_plan", "planning success in simulation (Table III)"),
+    "report": ("dggn_jax.pipeline_cli:register_report", "the markdown report and figures of a workdir"),
+    "quickstart": ("dggn_jax.pipeline_cli:register_quickstart",
+                   "the whole pipeline on the small built-in recipe (minutes on a laptop CPU)"),
+    "reproduce": ("dggn_jax.pipeline_cli:register_reproduce",
+                  "the whole pipeline of a recipe, e.g. data_gen/vr_grasping_101.toml, resumable"),
 }
 
 
@@ -38,11 +46,12 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
       epilog="Run `dggn COMMAND --help` for the options of a command.")
   sub = parser.add_subparsers(dest="command", metavar="COMMAND")
   wanted = next((a for a in argv if not a.startswith("-")), None)
-  for name, (module, help_text) in SUBCOMMANDS.items():
+  for name, (target, help_text) in SUBCOMMANDS.items():
+    module, _, func = target.partition(":")
     if not _available(module):
       continue
     if name == wanted:
-      importlib.import_module(module).register(sub)
+      getattr(importlib.import_module(module), func or "register")(sub)
     else:
       sub.add_parser(name, help=help_text, add_help=False)
   return parser

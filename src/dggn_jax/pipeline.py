@@ -1,0 +1,338 @@
+"""The whole paper as one resumable pipeline over a workdir: ``run(recipe, workdir, stages)``.
+
+Stages, in order (each also runs alone: ``dggn reproduce --stages NAME``):
+
+==============  ==============================================================================
+objects         the object set (a standard set generated into ``W/objects``, or ``[objects] path``)
+render          ``W/scenes.json`` + ``W/renders/<scene>.npz`` (32 views RGBD, GT voxels)
+label           ``W/labels/``: perturbed, simulated grasps of the train and val scenes
+eval_label      ``W/labels_eval/``: the test scenes' balanced evaluation sets
+train_shape     ``W/train/dggn-shape``: stage 1, the shape network
+train_dggn      ``W/train/dggn-outcome``: stage 2, DGGN's outcome network (shape network fixed)
+train_baseline  ``W/train/baseline-outcome``: the baseline CNN
+evaluate        ``W/results/evaluation.json``: Tables I-II (accuracy by category x elevation), IoU
+plan            ``W/results/planning.json``: Table III (planning success in simulation)
+report          ``W/report/report.md`` and its figures
+==============  ==============================================================================
+
+Every stage resumes: renders and label shards that exist are skipped, training continues from its
+last checkpoint, and evaluation / planning are recomputed only when what they read changed.
+``W/stages.json`` keeps each stage's wall time (the report's time table).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dggn_jax.io import atomic_write_json, read_json
+from dggn_jax.recipe import Recipe
+
+STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
+          "evaluate", "plan", "report")
+TRAIN_RUNS = {"train_shape": ("dggn", "shape"), "train_dggn": ("dggn", "outcome"),
+              "train_baseline": ("baseline", "outcome")}
+
+
+def objects_dir(recipe: Recipe, workdir: Path) -> Path:
+  return Path(recipe.objects.path) if recipe.objects.path else Path(workdir) / "objects"
+
+
+class Pipeline:
+  """Runs stages of one recipe in one workdir, sharing what stages load (renders, parameters)."""
+
+  def __init__(self, recipe: Recipe, workdir: str | os.PathLike, progress: bool = True):
+    self.recipe, self.workdir, self.progress = recipe, Path(workdir), progress
+    self.workdir.mkdir(parents=True, exist_ok=True)
+    self._stage_data = None
+    self._check_recipe()
+
+  # ------------------------------------------------------------------------------------------------
+  def _check_recipe(self) -> None:
+    """A workdir belongs to one recipe's data sections; later sections may change (retraining)."""
+    path = self.workdir / "recipe.json"
+    mine = self.recipe.to_dict()
+    if path.exists():
+      old = read_json(path)
+      for k in ("objects", "render", "label", "eval_label"):
+        if old.get(k) != mine[k]:
+          raise ValueError(f"{self.workdir} was made with another [{k}] section ({old.get(k)} vs "
+                           f"{mine[k]}); use a new --workdir for this recipe")
+    atomic_write_json(path, mine)
+
+  def _record(self, stage: str, seconds: float, info: dict) -> None:
+    path = self.workdir / "stages.json"
+    rec = read_json(path) if path.exists() else {}
+    rec[stage] = {"seconds": round(seconds, 2), "finished": time.strftime("%Y-%m-%d %H:%M:%S"), **info}
+    atomic_write_json(path, rec)
+
+  def run(self, stages=STAGES) -> dict:
+    unknown = [s for s in stages if s not in STAGES]
+    if unknown:
+      raise ValueError(f"unknown stages {unknown}; the stages are {', '.join(STAGES)}")
+    times = {}
+    for i, stage in enumerate(s for s in STAGES if s in stages):
+      print(f"\n== [{i + 1}/{len(stages)}] {stage} ==", flush=True)
+      t0 = time.perf_counter()
+      info = getattr(self, f"stage_{stage}")() or {}
+      dt = time.perf_counter() - t0
+      self._record(stage, dt, info)
+      times[stage] = dt
+      print(f"== {stage}: {dt:.1f} s {json.dumps(info, default=str)[:300]}", flush=True)
+    return times
+
+  # ------------------------------------------------------------------------------------------------
+  def stage_objects(self) -> dict:
+    from dggn_jax.objects.sets import ObjectSet, generate_standard_set
+    out = objects_dir(self.recipe, self.workdir)
+    if self.recipe.objects.path or (out / "manifest.json").exists():
+      objset = ObjectSet.load(out)
+      if not self.recipe.objects.path and objset.name != self.recipe.objects.set:
+        raise ValueError(f"{out} holds the set {objset.name!r}, the recipe wants {self.recipe.objects.set!r}")
+      return {"objects": len(objset), "generated": False}
+    objset = generate_standard_set(self.recipe.objects.set, out, self.recipe.objects.seed,
+                                   progress=self.progress)
+    return {"objects": len(objset), "generated": True}
+
+  def stage_render(self) -> dict:
+    from dggn_jax.render_cli import render_workdir
+    from dggn_jax.rig import DEFAULT_RIG
+    r = self.recipe.render
+    rig = dataclasses.replace(DEFAULT_RIG, height=r.image_size, width=r.image_size)
+    return render_workdir(objects_dir(self.recipe, self.workdir), self.workdir,
+                          scenes_per_object=r.scenes_per_object, seed=r.seed, views="all",
+                          workers=r.workers or os.cpu_count() or 1, backend=r.backend,
+                          progress=self.progress, rig=rig)
+
+  def _label(self, which: str, splits: list[str], out: str) -> dict:
+    from dggn_jax.sim.cli import _workdir_scenes
+    from dggn_jax.sim.label import label_scenes
+    scenes = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), splits)
+    section = getattr(self.recipe, which)
+    t0 = time.perf_counter()
+    paths = label_scenes(scenes, self.workdir / out, self.recipe.trial_settings(which), section.seed,
+                         job=self.recipe.label_job(which), progress=self.progress)
+    from dggn_jax.data.shards import read_shard
+    counts = [read_shard(p)[1]["counts"] for p in paths]
+    n = sum(c["grasps"] for c in counts)
+    return {"shards": len(paths), "grasps": n, "success_rate": sum(c["successes"] for c in counts) / max(n, 1),
+            "in_collision_rate": sum(c["in_collision"] for c in counts) / max(n, 1),
+            "seeds_found": sum(c["seeds_found"] for c in counts),
+            "seconds_this_run": round(time.perf_counter() - t0, 2)}
+
+  def stage_label(self) -> dict:
+    return self._label("label", ["train", "val"], "labels")
+
+  def stage_eval_label(self) -> dict:
+    return self._label("eval_label", ["test"], "labels_eval")
+
+  # ------------------------------------------------------------------------------------------------
+  def model_config(self, model: str):
+    return dataclasses.replace(self.recipe.model, use_geometry=model == "dggn")
+
+  def run_dir(self, model: str, stage: str) -> Path:
+    from dggn_jax.train.cli import run_dir
+    return run_dir(self.workdir, model, stage)
+
+  def params(self, model: str, stage: str):
+    from dggn_jax.train.cli import load_params
+    d = self.run_dir(model, stage)
+    if not (d / "checkpoints" / "config.json").exists():
+      raise FileNotFoundError(f"no trained {model} {stage} network in {d}; run the train_ stages first")
+    return load_params(d, self.model_config(model))
+
+  def checkpoint_step(self, model: str, stage: str) -> int | None:
+    from dggn_jax.train.checkpoint import Checkpointer, load_config
+    d = self.run_dir(model, stage) / "checkpoints"
+    if not (d / "config.json").exists():
+      return None
+    ckpt = Checkpointer(d, load_config(d))
+    step = ckpt.latest_step()
+    ckpt.close()
+    return step
+
+  def stage_data(self):
+    if self._stage_data is None:
+      from dggn_jax.train.datasets import load_stage_data
+      self._stage_data = load_stage_data(self.workdir, grasps=True)
+    return self._stage_data
+
+  def _train(self, stage_name: str) -> dict:
+    from dggn_jax.train.loop import train_stage
+    model, stage = TRAIN_RUNS[stage_name]
+    cfg = {"train_shape": self.recipe.shape, "train_dggn": self.recipe.outcome,
+           "train_baseline": self.recipe.baseline}[stage_name]
+    init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
+    out = train_stage(self.model_config(model), cfg, self.stage_data(), self.run_dir(model, stage),
+                      init_params=init, progress=self.progress)
+    out.pop("params")
+    return out
+
+  def stage_train_shape(self) -> dict:
+    return self._train("train_shape")
+
+  def stage_train_dggn(self) -> dict:
+    return self._train("train_dggn")
+
+  def stage_train_baseline(self) -> dict:
+    return self._train("train_baseline")
+
+  # ------------------------------------------------------------------------------------------------
+  def test_data(self):
+    """Views, categories, GT voxels and balanced evaluation grasps of the test scenes."""
+    from dggn_jax.scenes import load_scenes
+    from dggn_jax.train.datasets import load_grasps, load_renders
+    scenes = [s for s in load_scenes(self.workdir / "scenes.json") if s.split == "test"]
+    ids = [s.scene_id for s in scenes]
+    views, _ = load_renders(self.workdir, ids)
+    grasps = load_grasps(self.workdir, ids, "labels_eval")
+    return scenes, views, grasps
+
+  def view_angles(self, scene_id: str) -> np.ndarray:
+    with np.load(self.workdir / "renders" / f"{scene_id}.npz") as z:
+      return np.asarray(z["angles"], np.float64)
+
+  def voxels(self, scene_ids) -> np.ndarray:
+    out = []
+    for sid in scene_ids:
+      with np.load(self.workdir / "renders" / f"{sid}.npz") as z:
+        out.append(z["voxels"])
+    return np.stack(out)
+
+  def _fingerprint(self, section: str) -> dict:
+    return {"section": self.recipe.section_hash(section), "model": self.recipe.section_hash("model"),
+            "checkpoints": {f"{m}-{s}": self.checkpoint_step(m, s) for m, s in TRAIN_RUNS.values()},
+            "eval_shards": sorted(p.name for p in (self.workdir / "labels_eval").glob("shard_*.npz"))}
+
+  def _cached(self, path: Path, fingerprint: dict):
+    if path.exists():
+      old = read_json(path)
+      if old.get("fingerprint") == fingerprint:
+        return old
+    return None
+
+  def stage_evaluate(self) -> dict:
+    from dggn_jax import evaluate
+    from dggn_jax.models import build
+    path = self.workdir / "results" / "evaluation.json"
+    fp = self._fingerprint("evaluate")
+    if (hit := self._cached(path, fp)) is not None:
+      return {"cached": True, "dggn_all": _all(hit["outcome"]["dggn"])}
+    cfg = self.recipe.evaluate
+    scenes, views, grasps = self.test_data()
+    if int(grasps.label.shape[0]) == 0:
+      raise ValueError("the test scenes' balanced evaluation sets are empty: every seed was dropped "
+                       "(see W/labels_eval shard metadata); raise [eval_label] oversampling or lower its noise")
+    angles = self.view_angles(scenes[0].scene_id)
+    cats = np.array([s.category for s in scenes])
+    outcome = {}
+    for model in ("baseline", "dggn"):
+      graphdef, _ = build(self.model_config(model))
+      params = self.params(model, "outcome")
+      outcome[model] = evaluate.outcome_table(graphdef, params, views, grasps, cats, angles,
+                                              elevations=cfg.elevations, batch=cfg.batch,
+                                              azimuths=cfg.azimuths)
+    graphdef, _ = build(self.model_config("dggn"))
+    shape_params = self.params("dggn", "shape")
+    view_ids = _spread_views(angles, cfg.shape_views)
+    shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
+                                            self.voxels([s.scene_id for s in scenes]), view_ids)}
+    data = self.stage_data()
+    from dggn_jax.scenes import load_scenes
+    tv = [s for s in load_scenes(self.workdir / "scenes.json") if s.split in ("train", "val")]
+    train_idx = np.asarray(data.train_scenes)
+    shape["train"] = evaluate.shape_quality(
+        graphdef, shape_params, self.recipe.model, _take_scenes(data.views, train_idx),
+        self.voxels([tv[i].scene_id for i in train_idx]), view_ids)
+    counts = {c: int(np.sum(cats[np.asarray(grasps.scene)] == c)) for c in sorted(set(cats))}
+    result = {"fingerprint": fp, "outcome": outcome, "shape": shape, "eval_grasps": counts,
+              "eval_success_rate": float(np.mean(np.asarray(grasps.label)))}
+    atomic_write_json(path, result)
+    return {"dggn_all": _all(outcome["dggn"]), "baseline_all": _all(outcome["baseline"]),
+            "test_iou": shape["test"]["voxel_iou"]}
+
+  def stage_plan(self) -> dict:
+    import jax
+    from dggn_jax import plan_eval
+    from dggn_jax.data.shards import read_shard
+    from dggn_jax.models import build
+    from dggn_jax.sim.cli import _workdir_scenes
+    from dggn_jax.sim.executor import SceneExecutor
+    path = self.workdir / "results" / "planning.json"
+    fp = self._fingerprint("plan")
+    if (hit := self._cached(path, fp)) is not None:
+      return {"cached": True}
+    cfg = self.recipe.plan
+    scenes, views, _ = self.test_data()
+    shards = [read_shard(self.workdir / "labels_eval" / f"shard_{s.scene_id}.npz")[0] for s in scenes]
+    searches = plan_eval.make_searches(shards, self.view_angles(scenes[0].scene_id), repeats=cfg.repeats,
+                                       elevation=cfg.elevation, max_seeds_per_scene=cfg.max_seeds_per_scene,
+                                       seed=cfg.seed)
+    used = sorted(set(searches.scene.tolist()))
+    triples = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), ["test"])
+    by_id = {t[0]: t for t in triples}
+    job = self.recipe.label_job("eval_label")
+    executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
+                             backend=job.backend, batch_size=_exec_batch(searches, used), processes=job.processes)
+    remap = {s: k for k, s in enumerate(used)}
+    execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
+    cats = np.array([s.category for s in scenes])
+    tables, trajectories = {}, {}
+    for model in ("baseline", "dggn"):
+      graphdef, _ = build(self.model_config(model))
+      params = self.params(model, "outcome")
+      for name in cfg.planners:
+        t0 = time.perf_counter()
+        planner = plan_eval.make_planner(name, cfg)
+        res = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
+                                     max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed))
+        row = plan_eval.success_table(res, searches, cats)
+        row["seconds"] = round(time.perf_counter() - t0, 2)
+        tables.setdefault(name, {})[model] = row
+        trajectories[f"{model}__{name}__actions"] = res.actions
+        trajectories[f"{model}__{name}__outcomes"] = res.outcomes
+        print(f"plan {model} {name}: {row['all']:.1f}% of {row['searches']} searches "
+              f"({row['seconds']:.0f} s)", flush=True)
+    for name, t in tables.items():
+      t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
+    from dggn_jax.io import atomic_write_npz
+    atomic_write_npz(self.workdir / "results" / "planning_trajectories.npz", scene=searches.scene,
+                     view=searches.view, seed=searches.seed, initial_action=searches.initial_action,
+                     **trajectories)
+    atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene))})
+    return {name: {m: t[m]["all"] for m in ("baseline", "dggn")} for name, t in tables.items()}
+
+  def stage_report(self) -> dict:
+    from dggn_jax import report
+    out = report.write_report(self)
+    return {"report": str(out)}
+
+
+def _all(table: dict) -> dict:
+  return {el: row["all"] for el, row in table.items()}
+
+
+def _spread_views(angles: np.ndarray, n: int) -> list[int]:
+  """n view indices spread over the rig (every elevation, alternating azimuths)."""
+  idx = np.linspace(0, len(angles) - 1, max(1, min(n, len(angles)))).round().astype(int)
+  return sorted(set(int(i) for i in idx))
+
+
+def _take_scenes(views, idx):
+  return views.replace(rgb=views.rgb[idx], depth=views.depth[idx], mask=views.mask[idx],
+                       view=views.view[idx], projection=views.projection[idx])
+
+
+def _exec_batch(searches, used) -> int:
+  """One MJX batch shape for every scene: the most searches any scene has."""
+  counts = np.bincount(searches.scene)
+  return int(max(counts[used]))
+
+
+def run(recipe: Recipe, workdir, stages=STAGES, progress: bool = True) -> dict:
+  return Pipeline(recipe, workdir, progress).run(stages)

@@ -1,0 +1,99 @@
+"""``dggn quickstart``, ``dggn reproduce`` and the late stages as commands of their own.
+
+    dggn quickstart [--workdir runs/quickstart]            # the built-in small recipe, end to end
+    dggn reproduce --recipe data_gen/vr_grasping_101.toml --workdir runs/vr101 [--stages ...]
+    dggn evaluate|plan|report --recipe R --workdir W       # one stage on the same recipe and workdir
+
+Every command resumes: run it again after an interruption and finished work is skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+_STAGE_COMMANDS = {"evaluate": "outcome accuracy by category x elevation and shape IoU (Tables I-II)",
+                   "plan": "planning success in simulation with both models and planners (Table III)",
+                   "report": "the markdown report and its figures"}
+
+
+def _run(recipe_name, workdir, stages, progress=True, overrides=()) -> int:
+  from dggn_jax.pipeline import STAGES, Pipeline
+  from dggn_jax.recipe import load_recipe
+  recipe = load_recipe(recipe_name, overrides or ())
+  stages = list(stages or STAGES)
+  t0 = time.perf_counter()
+  pipe = Pipeline(recipe, workdir, progress=progress)
+  times = pipe.run(stages)
+  total = time.perf_counter() - t0
+  print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()) + f"; total {total:.0f} s")
+  report = Path(workdir) / "report" / "report.md"
+  if report.exists():
+    print(f"report: {report}")
+  return 0
+
+
+def _quickstart(args) -> int:
+  return _run("quickstart", args.workdir, args.stages, not args.no_progress, args.set)
+
+
+def _reproduce(args) -> int:
+  return _run(args.recipe, args.workdir, args.stages, not args.no_progress, args.set)
+
+
+def _stage(name):
+  return lambda args: _run(args.recipe, args.workdir, [name], not args.no_progress, args.set)
+
+
+def register(subparsers, name: str) -> None:
+  from dggn_jax.pipeline import STAGES
+  from dggn_jax.recipe import builtin_recipes
+  fmt = argparse.RawDescriptionHelpFormatter
+  recipes = ", ".join(builtin_recipes())
+  if name == "quickstart":
+    p = subparsers.add_parser("quickstart", formatter_class=fmt, help="the whole pipeline on the small built-in recipe",
+                              description="Runs every stage of the built-in `quickstart` recipe (21 objects, "
+                              "small images, short training; about 15 minutes on a 2-core CPU) and writes "
+                              "WORKDIR/report/report.md.\n\n" + __doc__)
+    p.add_argument("--workdir", type=Path, default=Path("runs/quickstart"), help="default: runs/quickstart")
+    p.set_defaults(func=_quickstart)
+  elif name == "reproduce":
+    p = subparsers.add_parser("reproduce", formatter_class=fmt, help="the whole pipeline of a recipe (paper scale)",
+                              description="Runs the stages of a recipe in a workdir, resumably.\n\n" + __doc__)
+    p.add_argument("--recipe", required=True, help=f"a recipe TOML path or a built-in name ({recipes})")
+    p.add_argument("--workdir", type=Path, required=True)
+    p.set_defaults(func=_reproduce)
+  else:
+    p = subparsers.add_parser(name, formatter_class=fmt, help=_STAGE_COMMANDS[name],
+                              description=f"The {name} stage of a recipe: {_STAGE_COMMANDS[name]}.\n\n" + __doc__)
+    p.add_argument("--recipe", required=True, help=f"a recipe TOML path or a built-in name ({recipes})")
+    p.add_argument("--workdir", type=Path, required=True)
+    p.set_defaults(func=_stage(name))
+  if name in ("quickstart", "reproduce"):
+    p.add_argument("--stages", nargs="+", choices=STAGES, metavar="STAGE",
+                   help="run only these stages (in pipeline order): " + ", ".join(STAGES))
+  p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                 help="override a recipe setting (TOML value), e.g. --set shape.steps=100 "
+                 "--set 'model.projector_impl=\"pallas\"'; repeatable")
+  p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def register_quickstart(subparsers):
+  register(subparsers, "quickstart")
+
+
+def register_reproduce(subparsers):
+  register(subparsers, "reproduce")
+
+
+def register_evaluate(subparsers):
+  register(subparsers, "evaluate")
+
+
+def register_plan(subparsers):
+  register(subparsers, "plan")
+
+
+def register_report(subparsers):
+  register(subparsers, "report")

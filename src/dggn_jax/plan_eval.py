@@ -1,0 +1,118 @@
+"""Planning success in simulation, the layout of the paper's Table III.
+
+For every test scene and seed of the balanced evaluation sets, ``repeats`` searches start from
+failed grasps of that seed (a different failed perturbation each), each seeing the scene from a
+different azimuth at one elevation. A search scores its candidates with an outcome network (the
+view's RGBD and the candidate action) and executes every step's pose in the labelling trial; it
+succeeds if any executed pose does within ``max_steps`` (paper: 10 directions, 20 steps, 8 repeats).
+All searches of all scenes run at once: one network call scores every candidate of a step, one
+simulator call executes every search's pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dggn_jax import plan
+from dggn_jax.models import preprocess_rgbd
+from dggn_jax.models.networks import apply
+from dggn_jax.objects.asset import CATEGORIES
+from dggn_jax.train.steps import SceneViews
+
+
+@dataclasses.dataclass
+class Searches:
+  """M searches: where each starts, in which scene and from which view."""
+  scene: np.ndarray  # (M,) index into the views' scenes
+  view: np.ndarray  # (M,) view index of the scene the search sees
+  seed: np.ndarray  # (M,) seed index within its scene
+  initial_action: np.ndarray  # (M, 6) a failed grasp of that seed
+
+
+def make_searches(shards: list[dict], view_angles: np.ndarray, *, repeats: int, elevation: float,
+                  max_seeds_per_scene: int = 0, seed: int = 0) -> Searches:
+  """Searches from the evaluation shards (one per scene, in the views' scene order).
+
+  shards[i]: arrays of scene i's balanced shard (``seed_index``, ``action``, ``label``, ``valid``).
+  Repeat r of a seed sees azimuth r (mod the rig's azimuths) at ``elevation`` and starts from a
+  failed grasp of the seed drawn without replacement (with replacement if it has fewer failures).
+  """
+  views = np.flatnonzero(np.isclose(view_angles[:, 1], elevation))
+  if len(views) == 0:
+    raise ValueError(f"no views at elevation {elevation} (have {sorted(set(view_angles[:, 1].tolist()))})")
+  if repeats < 1:
+    raise ValueError(f"repeats must be >= 1, got {repeats}")
+  rng = np.random.default_rng(seed)
+  out = {"scene": [], "view": [], "seed": [], "initial_action": []}
+  for i, sh in enumerate(shards):
+    failed = (np.asarray(sh["label"]) == 0) & np.asarray(sh["valid"], bool)
+    seed_ids = np.unique(np.asarray(sh["seed_index"])[failed])
+    if max_seeds_per_scene > 0:
+      seed_ids = seed_ids[:max_seeds_per_scene]
+    for s in seed_ids:
+      rows = np.flatnonzero(failed & (np.asarray(sh["seed_index"]) == s))
+      pick = rng.choice(rows, repeats, replace=len(rows) < repeats)
+      for r, row in enumerate(pick):
+        out["scene"].append(i)
+        out["view"].append(int(views[r % len(views)]))
+        out["seed"].append(int(s))
+        out["initial_action"].append(np.asarray(sh["action"][row], np.float64))
+  if not out["scene"]:
+    raise ValueError("the evaluation shards hold no failed grasps to start planning from; label "
+                     "the test split's balanced sets first (dggn reproduce --stages eval_label)")
+  return Searches(scene=np.asarray(out["scene"]), view=np.asarray(out["view"]),
+                  seed=np.asarray(out["seed"]), initial_action=np.stack(out["initial_action"]))
+
+
+def make_planner(name: str, cfg) -> plan.Planner:
+  """A planner from the recipe's [plan] section (``dggn_jax.recipe.PlanSection``)."""
+  if name == "random_directions":
+    return plan.random_directions(cfg.num_directions)
+  if name == "cem":
+    return plan.cem(cfg.cem_population, cfg.cem_elites)
+  raise ValueError(f"unknown planner {name!r}; choose random_directions or cem")
+
+
+def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_candidates: int):
+  """score_fn (M * K, 6) -> (M * K,) logits for ``plan.run_searches``: search m's candidates scored
+  from its own view; the shape network runs once per search (``DGGN.predict_grouped``)."""
+  s, v = searches.scene, searches.view
+  rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)
+  view = views.view[s, v]
+  m = len(s)
+
+  @jax.jit
+  def score(p, rgbd, view, cands):
+    return apply(graphdef, p, "predict_grouped", rgbd, view, cands.reshape(m, num_candidates, 6)).reshape(-1)
+
+  return lambda cands: score(params, rgbd, view, jnp.asarray(cands, jnp.float32))
+
+
+def run_planning(graphdef, params, views: SceneViews, searches: Searches, planner: plan.Planner,
+                 execute, *, max_steps: int, key) -> plan.PlanResult:
+  """Every search at once. execute(scene_index (M,), actions (M, 6)) -> (M,) bool successes."""
+  score = make_score_fn(graphdef, params, views, searches, planner.num_candidates)
+  return plan.run_searches(planner, searches.initial_action, key, score,
+                           lambda a: execute(searches.scene, a), max_steps=max_steps)
+
+
+def success_table(result: plan.PlanResult, searches: Searches, scene_categories) -> dict:
+  """{category: success %, ..., "all": %, "searches": M, "mean_steps_to_success": ...}."""
+  cats = np.asarray(scene_categories)[searches.scene]
+  ok = np.asarray(result.success, bool)
+  row = {c: float(100 * ok[cats == c].mean()) for c in CATEGORIES if np.any(cats == c)}
+  row["all"] = float(100 * ok.mean())
+  row["searches"] = int(len(ok))
+  steps = result.first_success_step[ok] + 1
+  row["mean_steps_to_success"] = float(steps.mean()) if len(steps) else None
+  return row
+
+
+def relative_improvement(ours: dict, base: dict) -> dict:
+  """(ours - base) / base per column, in percent (the paper's 'relative improvement' row)."""
+  return {c: (100.0 * (ours[c] - base[c]) / base[c] if base[c] > 0 else None)
+          for c in ours if c in base and c not in ("searches", "mean_steps_to_success")}

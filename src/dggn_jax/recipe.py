@@ -1,0 +1,196 @@
+"""Recipes: one TOML file names every stage's settings, from the objects to the report.
+
+    [objects]    set = "quickstart" | "vr101" (a standard set), seed; or path = an existing set dir
+    [render]     scenes_per_object, image_size, seed, workers (0 = all cores), backend
+    [label]      seed, settings ("label" | "reference") and LabelJob fields (train/val grasps)
+    [eval_label] the same for the test split's balanced evaluation sets (balanced = true)
+    [model]      ModelConfig fields (one config builds DGGN and the baseline)
+    [shape] [outcome] [baseline]   TrainConfig fields of the three training runs
+    [evaluate]   elevations, azimuths (views per elevation), batch, shape_views
+    [plan]       planners, repeats, max_steps, elevation, max_seeds_per_scene, ...
+
+Built-in recipes live in the package (``dggn_jax/recipes/*.toml``: ``quickstart``,
+``vr_grasping_101``); ``load_recipe`` takes such a name or a path. Every section is validated by
+the dataclass it configures, so a typo fails at load time with the known keys listed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+
+from dggn_jax import configs
+from dggn_jax.models import ModelConfig
+from dggn_jax.train.config import TrainConfig
+
+RECIPE_DIR = Path(__file__).parent / "recipes"
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectsSection:
+  set: str = "quickstart"  # a standard set name (dggn_jax.objects.sets.STANDARD_SETS)
+  seed: int | None = None  # None: the standard set's own seed
+  path: str | None = None  # an existing object set directory instead (e.g. with imported meshes)
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderSection:
+  scenes_per_object: int = 2
+  image_size: int = 128
+  seed: int = 0
+  workers: int = 0  # 0 = all CPU cores
+  backend: str = "mujoco"
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelSection:
+  seed: int = 0
+  settings: str = "label"  # "label" (the fast preset) or "reference"
+  job: dict = dataclasses.field(default_factory=dict)  # LabelJob fields
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluateSection:
+  elevations: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
+  azimuths: int = 8  # views per elevation that classify each grasp (the rig has 8)
+  batch: int = 256
+  shape_views: int = 4  # views per scene reconstructed for the IoU table
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanSection:
+  planners: tuple[str, ...] = ("random_directions", "cem")
+  repeats: int = 8  # searches per test seed (paper: 8), each from another view and failed start
+  max_steps: int = 20  # executed poses per search (paper: 20)
+  elevation: float = 15.0  # the views the searches see
+  max_seeds_per_scene: int = 0  # 0 = every seed of the balanced evaluation sets
+  num_directions: int = 10  # random_directions: candidates per step (paper: 10)
+  cem_population: int = 64
+  cem_elites: int = 8
+  seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class Recipe:
+  name: str
+  objects: ObjectsSection
+  render: RenderSection
+  label: LabelSection
+  eval_label: LabelSection
+  model: ModelConfig
+  shape: TrainConfig
+  outcome: TrainConfig
+  baseline: TrainConfig
+  evaluate: EvaluateSection
+  plan: PlanSection
+  source: str = ""  # where it was loaded from
+
+  def section_hash(self, name: str) -> str:
+    """A short hash of one section (what a finished stage's marker must match)."""
+    blob = json.dumps(_asdict(getattr(self, name)), sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+  def to_dict(self) -> dict:
+    return {f.name: _asdict(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+  def label_job(self, which: str = "label"):
+    from dggn_jax.sim.label import LabelJob
+    section = getattr(self, which)
+    job = dict(section.job)
+    if which == "eval_label":
+      job["balanced"] = True
+    return configs.from_dict(LabelJob, job, f"[{which}] LabelJob")
+
+  def trial_settings(self, which: str = "label"):
+    from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
+    name = getattr(self, which).settings
+    presets = {"label": LABEL_SETTINGS, "reference": REFERENCE_SETTINGS}
+    if name not in presets:
+      raise ValueError(f"[{which}] settings must be 'label' or 'reference', got {name!r}")
+    return presets[name]
+
+
+def _asdict(x):
+  return dataclasses.asdict(x) if dataclasses.is_dataclass(x) else x
+
+
+_SECTIONS = {"objects": ObjectsSection, "render": RenderSection, "label": LabelSection,
+             "eval_label": LabelSection, "evaluate": EvaluateSection, "plan": PlanSection}
+_TRAIN_STAGES = {"shape": "shape", "outcome": "outcome", "baseline": "outcome"}
+
+
+def builtin_recipes() -> list[str]:
+  return sorted(p.stem for p in RECIPE_DIR.glob("*.toml"))
+
+
+def resolve(recipe: str | Path) -> Path:
+  """A recipe path, or the file of a built-in recipe name."""
+  p = Path(recipe)
+  if p.exists():
+    return p
+  if p.suffix == "" and (RECIPE_DIR / f"{p.name}.toml").exists():
+    return RECIPE_DIR / f"{p.name}.toml"
+  raise FileNotFoundError(f"no recipe {recipe!r}: give a TOML path or one of {', '.join(builtin_recipes())}")
+
+
+def load_recipe(recipe: str | Path, overrides=()) -> Recipe:
+  """The recipe of a path or built-in name, with ``overrides`` ("section.key=value", value in TOML
+  syntax, e.g. ``model.projector_impl="pallas"``, ``shape.steps=100``, ``label.job.backend="mujoco"``)."""
+  path = resolve(recipe)
+  try:
+    raw = tomllib.loads(path.read_text())
+  except tomllib.TOMLDecodeError as e:
+    raise ValueError(f"{path} is not valid TOML: {e}") from e
+  for o in overrides:
+    apply_override(raw, o)
+  return recipe_from_dict(raw, str(path))
+
+
+def apply_override(raw: dict, text: str) -> None:
+  """Set one "a.b.c=value" in the raw recipe dict (value parsed as TOML; bare words as strings)."""
+  key, sep, value = text.partition("=")
+  parts = [k.strip() for k in key.split(".")]
+  if not sep or len(parts) < 2 or not all(parts):
+    raise ValueError(f"--set needs SECTION.KEY=VALUE (e.g. shape.steps=100), got {text!r}")
+  try:
+    v = tomllib.loads(f"v = {value.strip()}")["v"]
+  except tomllib.TOMLDecodeError:
+    v = value.strip()
+  node = raw
+  for k in parts[:-1]:
+    node = node.setdefault(k, {})
+    if not isinstance(node, dict):
+      raise ValueError(f"--set {text!r}: {k} is not a section")
+  node[parts[-1]] = v
+
+
+def recipe_from_dict(raw: dict, source: str = "") -> Recipe:
+  known = {"name", *_SECTIONS, "model", *_TRAIN_STAGES}
+  unknown = set(raw) - known
+  if unknown:
+    raise ValueError(f"{source or 'recipe'}: unknown sections {sorted(unknown)}; known: {sorted(known)}")
+  for k, v in raw.items():
+    if k != "name" and not isinstance(v, dict):
+      raise ValueError(f"{source or 'recipe'}: [{k}] must be a table of settings")
+  out = {"name": str(raw.get("name", Path(source).stem or "recipe")), "source": source}
+  for k, cls in _SECTIONS.items():
+    out[k] = configs.from_dict(cls, raw.get(k, {}), f"[{k}]")
+  out["model"] = configs.from_dict(ModelConfig, raw.get("model", {}), "[model]")
+  for k, stage in _TRAIN_STAGES.items():
+    d = dict(raw.get(k, {}))
+    if d.setdefault("stage", stage) != stage:
+      raise ValueError(f"[{k}] trains stage {stage!r}; remove its stage = {d['stage']!r}")
+    out[k] = configs.from_dict(TrainConfig, d, f"[{k}]")
+  recipe = Recipe(**out)
+  recipe.label_job("label"), recipe.label_job("eval_label")  # validate now, not hours later
+  recipe.trial_settings("label"), recipe.trial_settings("eval_label")
+  if recipe.model.image_size != recipe.render.image_size:
+    raise ValueError(f"[model] image_size {recipe.model.image_size} must equal [render] image_size "
+                     f"{recipe.render.image_size}")
+  unknown_planners = set(recipe.plan.planners) - {"random_directions", "cem"}
+  if unknown_planners:
+    raise ValueError(f"[plan] planners must be random_directions and/or cem, got {sorted(unknown_planners)}")
+  return recipe

@@ -1,0 +1,353 @@
+"""The report of a pipeline run: markdown tables in the layout of the paper's Tables I-III, the
+per-stage time table, and PNG figures (inputs and reconstructions, local gripper views, planning
+trajectories, accuracy / success charts, training curves). Everything is read from the workdir.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dggn_jax import geometry, projector, viz
+from dggn_jax.io import atomic_open, read_json
+from dggn_jax.models import build, preprocess_rgbd
+from dggn_jax.models.networks import apply
+from dggn_jax.objects.asset import CATEGORIES
+
+# The paper's figures, for the reader's side-by-side (Tables I-III, "all" column).
+PAPER = {"outcome": {"baseline": {15: 71.42, 45: 71.32, 30: 69.50, 60: 70.18},
+                     "dggn": {15: 76.55, 45: 77.25, 30: 75.27, 60: 75.76}},
+         "planning": {"baseline": 55.85, "dggn": 61.46}}
+NAMES = {"baseline": "baseline CNN", "dggn": "DGGN"}
+
+
+def _fmt(v, digits: int = 2) -> str:
+  return "–" if v is None else f"{v:.{digits}f}"
+
+
+def outcome_markdown(outcome: dict, elevations, caption: str) -> str:
+  """Rows 'baseline CNN (el)' / 'DGGN (el)' per elevation; the better of each pair in bold."""
+  cols = [c for c in CATEGORIES if any(c in outcome[m].get(str(float(e)), outcome[m].get(float(e), {}))
+                                      for m in outcome for e in elevations)] + ["all"]
+  lines = [f"**{caption}**", "", "| method / category | " + " | ".join(cols) + " |",
+           "| --- |" + " ---: |" * len(cols)]
+  for el in elevations:
+    rows = {m: _row(outcome[m], el) for m in ("baseline", "dggn")}
+    for m in ("baseline", "dggn"):
+      other = rows["dggn" if m == "baseline" else "baseline"]
+      cells = []
+      for c in cols:
+        v = rows[m].get(c)
+        bold = v is not None and other.get(c) is not None and v > other[c]
+        cells.append(f"**{v:.2f}**" if bold else _fmt(v))
+      lines.append(f"| {NAMES[m]} ({el:g}) | " + " | ".join(cells) + " |")
+  lines.append("| random guess | " + " | ".join("50.00" for _ in cols) + " |")
+  return "\n".join(lines) + "\n"
+
+
+def _row(table: dict, el) -> dict:
+  return table.get(str(float(el)), table.get(float(el), {}))
+
+
+def planning_markdown(tables: dict) -> str:
+  out = []
+  for planner, t in tables.items():
+    cols = [c for c in CATEGORIES if c in t["dggn"]] + ["all"]
+    lines = [f"**Planning success (%) with {planner}, up to the recipe's max steps**", "",
+             "| method / category | " + " | ".join(cols) + " | searches |",
+             "| --- |" + " ---: |" * (len(cols) + 1)]
+    for m in ("baseline", "dggn"):
+      other = t["dggn" if m == "baseline" else "baseline"]
+      cells = [f"**{t[m][c]:.2f}**" if t[m][c] > other.get(c, 1e9) else _fmt(t[m][c]) for c in cols]
+      lines.append(f"| {NAMES[m]} + {planner} | " + " | ".join(cells) + f" | {t[m]['searches']} |")
+    rel = t.get("relative_improvement", {})
+    lines.append("| rel. improvement (%) | " + " | ".join(_fmt(rel.get(c)) for c in cols) + " | |")
+    out.append("\n".join(lines) + "\n")
+  return "\n".join(out)
+
+
+def times_markdown(stages: dict) -> str:
+  lines = ["| stage | wall time (s) | finished |", "| --- | ---: | --- |"]
+  total = 0.0
+  from dggn_jax.pipeline import STAGES
+  for name in sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES)):
+    rec = stages[name]
+    lines.append(f"| {name} | {rec['seconds']:.1f} | {rec.get('finished', '')} |")
+    total += rec["seconds"]
+  lines.append(f"| **total** | **{total:.1f}** | |")
+  return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------------------
+
+
+def _shape_fn(graphdef):
+  @jax.jit
+  def run(p, rgbd, view):
+    return apply(graphdef, p, "shape", rgbd[:, None], view[:, None])
+  return run
+
+
+def _render_grid(occ, view, projection, H, W, grid, samples):
+  cam = geometry.Camera(view=jnp.asarray(view), projection=jnp.asarray(projection), height=H, width=W)
+  out = projector.project(jnp.asarray(occ, jnp.float32), cam, grid, num_samples=samples, depth_mode="hard")
+  return np.asarray(out.depth), np.asarray(out.mask)
+
+
+def figure_shapes(pipe, scenes, views, shape_params, path: Path, max_scenes: int = 4) -> Path:
+  """Per test scene: input RGB and depth, predicted vs true depth and silhouette in the input view,
+  and predicted vs ground-truth voxels seen from a novel view (60 deg elevation, opposite side)."""
+  cfg = pipe.recipe.model
+  graphdef, _ = build(pipe.model_config("dggn"))
+  shape = _shape_fn(graphdef)
+  angles = pipe.view_angles(scenes[0].scene_id)
+  v_in = int(np.flatnonzero(np.isclose(angles[:, 1], 15.0))[0]) if np.any(np.isclose(angles[:, 1], 15.0)) else 0
+  novel = np.flatnonzero(np.isclose(angles[:, 1], angles[:, 1].max()))
+  v_novel = int(novel[len(novel) // 2])
+  idx = _one_per_category(scenes, max_scenes)
+  gt = pipe.voxels([scenes[i].scene_id for i in idx])
+  H, W = views.depth.shape[-2:]
+  near, far = views.near, views.far
+  rows, labels = [], []
+  for k, i in enumerate(idx):
+    rgbd = preprocess_rgbd(views.rgb[i:i + 1, v_in], views.depth[i:i + 1, v_in], near, far)
+    occ = np.asarray(shape(shape_params, rgbd, views.view[i:i + 1, v_in]))[0]
+    d_pred, m_pred = _render_grid(occ, views.view[i, v_in], views.projection[i, v_in], H, W, cfg.voxel_grid,
+                                  cfg.num_samples)
+    nv, npj = views.view[i, v_novel], views.projection[i, v_novel]
+    d_vox, _ = _render_grid(occ, nv, npj, H, W, cfg.voxel_grid, cfg.num_samples)
+    d_gt, _ = _render_grid(gt[k].astype(np.float32), nv, npj, H, W, cfg.voxel_grid, cfg.num_samples)
+    depth = np.asarray(views.depth[i, v_in])
+    rows.append([np.asarray(views.rgb[i, v_in]), viz.depth_to_rgb(depth, near, far),
+                 viz.depth_to_rgb(d_pred, near, far), viz.mask_to_rgb(np.asarray(views.mask[i, v_in]) > 0),
+                 viz.mask_to_rgb(m_pred), viz.depth_to_rgb(d_vox, near, far), viz.depth_to_rgb(d_gt, near, far)])
+    labels.append(f"{scenes[i].category}")
+  cols = ["input RGB", "input depth", "pred. depth", "true mask", "pred. mask", "pred. voxels*", "true voxels*"]
+  img = viz.image_grid(rows, labels, cols, scale=max(1, 192 // W))
+  return viz.save_png(img, path)
+
+
+def _one_per_category(scenes, n: int) -> list[int]:
+  seen, out = set(), []
+  for i, s in enumerate(scenes):
+    if s.category not in seen:
+      seen.add(s.category)
+      out.append(i)
+  return out[:n]
+
+
+def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int = 3) -> Path:
+  """Successful and failed evaluation grasps: the grasp drawn in the input view, and DGGN's local
+  48x48 depth and silhouette from the predicted grid next to the same from the true grid."""
+  cfg = pipe.recipe.model
+  graphdef, _ = build(pipe.model_config("dggn"))
+  params = pipe.params("dggn", "outcome")
+  shape = _shape_fn(graphdef)
+  local = jax.jit(lambda p, occ, a: apply(graphdef, p, "local_view", occ, a))
+  angles = pipe.view_angles(scenes[0].scene_id)
+  v = int(np.flatnonzero(np.isclose(angles[:, 1], 45.0))[0]) if np.any(np.isclose(angles[:, 1], 45.0)) else 0
+  labels = np.asarray(grasps.label) > 0.5
+  picks = list(np.flatnonzero(labels)[:per_label]) + list(np.flatnonzero(~labels)[:per_label])
+  H, W = views.depth.shape[-2:]
+  rows, names = [], []
+  for g in picks:
+    s = int(grasps.scene[g])
+    a = np.asarray(grasps.action[g])
+    rgbd = preprocess_rgbd(views.rgb[s:s + 1, v], views.depth[s:s + 1, v], views.near, views.far)
+    occ = shape(params, rgbd, views.view[s:s + 1, v])
+    gt = jnp.asarray(pipe.voxels([scenes[s].scene_id]).astype(np.float32))
+    lp = np.asarray(local(params, occ, a[None]))[0]
+    lt = np.asarray(local(params, gt, a[None]))[0]
+    px = viz.project_points(np.asarray(views.view[s, v]), np.asarray(views.projection[s, v]), a[None, :3], H, W)
+    scene_img = viz.draw_trajectory(np.asarray(views.rgb[s, v]), px, np.array([labels[g]]), scale=1)
+    to_rgb = lambda x: viz.colormap(x[..., 0] + 0.5)
+    rows.append([scene_img, to_rgb(lp), viz.mask_to_rgb(lp[..., 1]), to_rgb(lt), viz.mask_to_rgb(lt[..., 1])])
+    names.append(f"{scenes[s].category} {'success' if labels[g] else 'failure'}")
+  img = viz.image_grid(rows, names, ["grasp", "local depth (pred.)", "local mask (pred.)",
+                                     "local depth (true)", "local mask (true)"], scale=max(1, 144 // W))
+  return viz.save_png(img, path)
+
+
+def figure_planning(pipe, scenes, views, path: Path, model: str = "dggn", planner: str | None = None,
+                    n: int = 6) -> Path | None:
+  """Planning trajectories drawn on the view each search saw: blue start (a failed grasp), red
+  executed failures, green the success; successful searches first."""
+  f = pipe.workdir / "results" / "planning_trajectories.npz"
+  if not f.exists():
+    return None
+  with np.load(f) as z:
+    data = dict(z)
+  planners = sorted({k.split("__")[1] for k in data if k.startswith(f"{model}__") and k.endswith("__actions")})
+  if not planners:
+    return None
+  planner = planner or planners[0]
+  acts, outs = data[f"{model}__{planner}__actions"], data[f"{model}__{planner}__outcomes"]
+  ok = outs.any(0)
+  order = list(np.flatnonzero(ok)[: n // 2]) + list(np.flatnonzero(~ok)[: n - min(n // 2, ok.sum())])
+  H, W = views.depth.shape[-2:]
+  rows, names = [], []
+  for m in order:
+    s, v = int(data["scene"][m]), int(data["view"][m])
+    steps = np.isfinite(acts[:, m, 0])
+    if ok[m]:
+      steps &= np.arange(len(steps)) <= np.flatnonzero(outs[:, m])[0]
+    pts = np.concatenate([data["initial_action"][m][None, :3], acts[steps, m, :3]])
+    px = viz.project_points(np.asarray(views.view[s, v]), np.asarray(views.projection[s, v]), pts, H, W)
+    rows.append([viz.draw_trajectory(np.asarray(views.rgb[s, v]), px,
+                                     np.concatenate([[False], outs[steps, m]]), scale=max(1, 256 // W))])
+    names.append(f"{scenes[s].category} {'ok' if ok[m] else 'fail'} ({int(steps.sum())} st.)")
+  return viz.save_png(viz.image_grid(rows, names, None, scale=1), path)
+
+
+def figure_accuracy(evaluation: dict, path: Path) -> Path:
+  out = evaluation["outcome"]
+  els = sorted(float(e) for e in out["dggn"])
+  series = {NAMES[m]: (els, [out[m][_key(out[m], e)]["all"] for e in els]) for m in ("baseline", "dggn")}
+  series["random guess"] = (els, [50.0] * len(els))
+  chart = viz.line_chart(series, "outcome accuracy (all categories) by elevation", "elevation (deg)",
+                         "accuracy %")
+  first = _key(out["dggn"], els[0])
+  cats = [c for c in CATEGORIES if c in out["dggn"][first]]
+  bars = viz.bar_chart(cats + ["all"], {NAMES[m]: [out[m][_key(out[m], els[0])].get(c) for c in cats + ["all"]]
+                                         for m in ("baseline", "dggn")},
+                       f"accuracy by category at {els[0]:g} deg", "accuracy %", floor=50.0, ylim=(0, 100))
+  return viz.save_png(_stack([chart, bars]), path)
+
+
+def _key(table: dict, el: float):
+  return next(k for k in table if float(k) == float(el))
+
+
+def figure_planning_bars(planning: dict, path: Path) -> Path:
+  charts = []
+  for planner, t in planning["tables"].items():
+    cats = [c for c in CATEGORIES if c in t["dggn"]] + ["all"]
+    charts.append(viz.bar_chart(cats, {NAMES[m]: [t[m].get(c) for c in cats] for m in ("baseline", "dggn")},
+                                f"planning success with {planner}", "success %", ylim=(0, 100)))
+  return viz.save_png(_stack(charts), path)
+
+
+def figure_training(workdir: Path, path: Path) -> Path | None:
+  charts = []
+  for run, title in (("dggn-shape", "shape network loss"), ("dggn-outcome", "outcome loss (DGGN)"),
+                     ("baseline-outcome", "outcome loss (baseline CNN)")):
+    f = workdir / "train" / run / "metrics.jsonl"
+    if not f.exists():
+      continue
+    rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+    series = {}
+    for split in ("train", "val"):
+      r = [x for x in rows if x.get("split") == split and "loss" in x]
+      if r:
+        series[split] = ([x["step"] for x in r], [x["loss"] for x in r])
+    if series:
+      charts.append(viz.line_chart(series, title, "step", "loss"))
+  return viz.save_png(_stack(charts), path) if charts else None
+
+
+def _stack(images):
+  from PIL import Image
+  w = max(i.width for i in images)
+  out = Image.new("RGB", (w, sum(i.height for i in images)), "white")
+  y = 0
+  for i in images:
+    out.paste(i, (0, y))
+    y += i.height
+  return out
+
+
+# --------------------------------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------------------------------
+
+
+def write_report(pipe) -> Path:
+  """Write ``W/report/report.md`` and its figures; returns the markdown path."""
+  W = pipe.workdir
+  out = W / "report"
+  out.mkdir(parents=True, exist_ok=True)
+  recipe = pipe.recipe
+  stages = read_json(W / "stages.json") if (W / "stages.json").exists() else {}
+  evaluation = read_json(W / "results" / "evaluation.json") if (W / "results" / "evaluation.json").exists() else None
+  planning = read_json(W / "results" / "planning.json") if (W / "results" / "planning.json").exists() else None
+  dev = jax.devices()[0]
+  md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
+        f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}), "
+        f"JAX {jax.__version__}, Python {platform.python_version()}. Recipe: `{recipe.source}`.", ""]
+  md += ["## Stages and their wall time", "", times_markdown(stages) if stages else "(no stage has run)", ""]
+  md += _data_section(W, stages)
+  figs = {}
+  if evaluation:
+    out_t = evaluation["outcome"]
+    els = [float(e) for e in recipe.evaluate.elevations]
+    seen = [e for e in els if e in (15.0, 45.0)]
+    novel = [e for e in els if e not in (15.0, 45.0)]
+    n = sum(evaluation["eval_grasps"].values())
+    md += ["## Grasp outcome prediction on novel objects (Tables I and II)", "",
+           f"{n} balanced evaluation grasps of the test objects ({json.dumps(evaluation['eval_grasps'])}; "
+           f"success rate {100 * evaluation['eval_success_rate']:.1f} %), each classified from "
+           f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Binomial standard error of an 'all' "
+           f"cell at 75 %: about {100 * np.sqrt(0.75 * 0.25 / max(n, 1)):.1f} points.", ""]
+    if seen:
+      md += [outcome_markdown(out_t, seen, "Table I: accuracy (%) from seen elevations"), ""]
+    if novel:
+      md += [outcome_markdown(out_t, novel, "Table II: accuracy (%) from novel elevations"), ""]
+    md += ["The paper (all categories): baseline CNN 71.42 / 71.32 (15 / 45 deg), 69.50 / 70.18 "
+           "(30 / 60); DGGN 76.55 / 77.25, 75.27 / 75.76.", ""]
+    s = evaluation["shape"]
+    md += ["## Shape generation (single view)", "",
+           "| objects | voxel IoU | foreground depth L1 (mm) |", "| --- | ---: | ---: |"]
+    for split in ("train", "test"):
+      if split in s:
+        md.append(f"| {split} | {s[split]['voxel_iou']:.3f} | {1000 * s[split]['depth_l1_m']:.1f} |")
+    md.append("")
+    figs["accuracy"] = figure_accuracy(evaluation, out / "accuracy.png")
+  if planning:
+    md += ["## Analysis-by-synthesis planning in simulation (Table III)", "",
+           f"{planning['searches']} searches per method, each executed step by step in the labelling "
+           "trial. The paper: baseline CNN + CEM 55.85 %, DGGN + CEM 61.46 % (rel. improvement 10.03 %).", "",
+           planning_markdown(planning["tables"]), ""]
+    figs["planning_bars"] = figure_planning_bars(planning, out / "planning_success.png")
+  try:
+    scenes, views, grasps = pipe.test_data()
+    figs["shapes"] = figure_shapes(pipe, scenes, views, pipe.params("dggn", "shape"), out / "shapes.png")
+    figs["local"] = figure_local_views(pipe, scenes, views, grasps, out / "local_views.png")
+    if planning:
+      figs["trajectories"] = figure_planning(pipe, scenes, views, out / "planning_trajectories.png")
+  except FileNotFoundError as e:
+    md += [f"(figures of the test scenes skipped: {e})", ""]
+  figs["training"] = figure_training(W, out / "training.png")
+  captions = {"accuracy": "Outcome accuracy by elevation and by category",
+              "planning_bars": "Planning success by category",
+              "shapes": "Inputs and reconstructions (* voxels rendered from a novel 60 deg view)",
+              "local": "DGGN's local 48x48 gripper views (predicted vs true grid)",
+              "trajectories": "Planning trajectories (DGGN): blue start, red failed steps, green success",
+              "training": "Training curves"}
+  md += ["## Figures", ""]
+  for k, p in figs.items():
+    if p is not None:
+      md += [f"**{captions[k]}**", "", f"![{k}]({Path(p).name})", ""]
+  path = out / "report.md"
+  with atomic_open(path, "w") as fh:
+    fh.write("\n".join(md) + "\n")
+  return path
+
+
+def _data_section(W: Path, stages: dict) -> list[str]:
+  lines = ["## Data", ""]
+  for name, what in (("objects", "objects"), ("render", "renders"), ("label", "training grasps"),
+                     ("eval_label", "evaluation grasps")):
+    rec = stages.get(name)
+    if rec:
+      info = {k: v for k, v in rec.items() if k not in ("seconds", "finished")}
+      lines.append(f"* {what}: " + ", ".join(f"{k} {_fmt(v, 3) if isinstance(v, float) else v}"
+                                             for k, v in info.items()))
+  return lines + [""]

@@ -1,0 +1,130 @@
+"""The recipe format and the whole pipeline end to end on a tiny recipe (CPU, C MuJoCo labels)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dggn_jax import pipeline
+from dggn_jax.cli import main as dggn
+from dggn_jax.recipe import apply_override, builtin_recipes, load_recipe, recipe_from_dict
+
+TINY = {
+    "name": "tiny",
+    "objects": {"set": "quickstart"},
+    "render": {"scenes_per_object": 1, "image_size": 32},
+    "label": {"job": {"num_seeds": 1, "per_seed": 8, "pos_std": 0.01, "rot_std": 0.0873,
+                      "backend": "mujoco", "processes": 2}},
+    "eval_label": {"seed": 1, "job": {"num_seeds": 1, "per_seed": 4, "oversample": 10, "pos_std": 0.01,
+                                      "rot_std": 0.0873, "backend": "mujoco", "processes": 2}},
+    "model": {"image_size": 32, "identity_dim": 32, "shape_widths": [8, 16, 16], "decoder_widths": [8, 8, 4],
+              "state_widths": [8, 16, 16], "state_dim": 32, "local_widths": [8, 16], "local_dim": 16,
+              "hidden_dim": 32, "num_samples": 16},
+    "shape": {"steps": 6, "batch_size": 4, "eval_every": 3, "checkpoint_every": 3, "log_every": 3},
+    "outcome": {"steps": 6, "batch_size": 8, "eval_every": 3, "checkpoint_every": 3, "log_every": 3},
+    "baseline": {"steps": 6, "batch_size": 8, "eval_every": 3, "checkpoint_every": 3, "log_every": 3},
+    "evaluate": {"elevations": [15.0, 30.0], "azimuths": 2, "shape_views": 2},
+    "plan": {"repeats": 1, "max_steps": 2, "cem_population": 8, "cem_elites": 2},
+}
+
+
+def test_builtin_recipes_load_and_match_the_model():
+  assert {"quickstart", "vr_grasping_101"} <= set(builtin_recipes())
+  for name in builtin_recipes():
+    r = load_recipe(name)
+    assert r.model.image_size == r.render.image_size
+    assert r.label_job("eval_label").balanced and not r.label_job("label").balanced
+    assert r.shape.stage == "shape" and r.outcome.stage == r.baseline.stage == "outcome"
+
+
+def test_paper_recipe_is_the_paper_scale():
+  r = load_recipe("data_gen/vr_grasping_101.toml")
+  assert r.objects.set == "vr101" and r.model.image_size == 128
+  job = r.label_job()
+  assert job.per_seed == 100 and job.pos_std == pytest.approx(0.05) and np.degrees(job.rot_std) == pytest.approx(20)
+  assert r.shape.steps * r.shape.batch_size == 1_600_000  # the paper's 400K x 4
+  assert r.outcome.steps * r.outcome.batch_size == 800_000  # 200K x 4
+  assert (r.plan.repeats, r.plan.max_steps, r.plan.num_directions) == (8, 20, 10)
+
+
+@pytest.mark.parametrize("raw, match", [
+    ({"nonsense": {}}, "unknown sections"),
+    ({"shape": {"stepz": 3}}, "unknown"),
+    ({"label": {"job": {"per_seed": 0}}}, "per_seed"),
+    ({"model": {"image_size": 64}}, "image_size"),
+    ({"plan": {"planners": ["gradient"]}}, "planners"),
+    ({"shape": {"stage": "outcome"}}, "stage"),
+    ({"render": 3}, "table"),
+])
+def test_bad_recipes_fail_at_load_time(raw, match):
+  with pytest.raises(ValueError, match=match):
+    recipe_from_dict(raw, "bad.toml")
+
+
+def test_overrides():
+  raw = {}
+  apply_override(raw, "shape.steps=12")
+  apply_override(raw, "model.projector_impl=pallas")
+  apply_override(raw, "label.job.backend='mujoco'")
+  assert raw == {"shape": {"steps": 12}, "model": {"projector_impl": "pallas"},
+                 "label": {"job": {"backend": "mujoco"}}}
+  with pytest.raises(ValueError, match="SECTION.KEY=VALUE"):
+    apply_override(raw, "steps=3")
+  with pytest.raises(FileNotFoundError, match="quickstart"):
+    load_recipe("no_such_recipe")
+
+
+@pytest.mark.slow
+def test_tiny_pipeline_end_to_end(tmp_path, capsys):
+  recipe = tmp_path / "tiny.toml"
+  recipe.write_text(_toml(TINY))
+  work = tmp_path / "w"
+  assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress"]) == 0
+  stages = json.loads((work / "stages.json").read_text())
+  assert set(stages) == set(pipeline.STAGES)
+  ev = json.loads((work / "results" / "evaluation.json").read_text())
+  for model in ("dggn", "baseline"):
+    for el in ("15.0", "30.0"):
+      row = ev["outcome"][model][el]
+      assert 0 <= row["all"] <= 100 and set(row) - {"all"} <= set(ev["eval_grasps"])
+  assert 0 <= ev["shape"]["test"]["voxel_iou"] <= 1
+  plan = json.loads((work / "results" / "planning.json").read_text())
+  assert set(plan["tables"]) == {"random_directions", "cem"}
+  assert plan["tables"]["cem"]["dggn"]["searches"] == plan["searches"] > 0
+  report = (work / "report" / "report.md").read_text()
+  assert "Table I" in report and "Table II" in report and "Table III" in report
+  for png in ("accuracy.png", "shapes.png", "local_views.png", "planning_trajectories.png", "training.png"):
+    assert (work / "report" / png).stat().st_size > 1000, png
+  # A re-run resumes: nothing is relabelled or retrained, evaluation and planning come from cache.
+  capsys.readouterr()
+  assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
+               "--stages", "label", "evaluate", "plan"]) == 0
+  out = capsys.readouterr().out
+  assert out.count('"cached": true') == 2
+  # Another data recipe in the same workdir is refused, with the section named.
+  other = dict(TINY, render=dict(TINY["render"], scenes_per_object=2))
+  recipe.write_text(_toml(other))
+  assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--stages", "render"]) == 2
+  assert "[render]" in capsys.readouterr().err
+
+
+def _toml(d: dict) -> str:
+  def val(v):
+    if isinstance(v, str):
+      return json.dumps(v)
+    if isinstance(v, bool):
+      return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+      return "[" + ", ".join(val(x) for x in v) + "]"
+    if isinstance(v, dict):
+      return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
+    return repr(v)
+  lines = [f"name = {val(d['name'])}"]
+  for section, body in d.items():
+    if section == "name":
+      continue
+    lines.append(f"[{section}]")
+    lines += [f"{k} = {val(v)}" for k, v in body.items()]
+  return "\n".join(lines) + "\n"

@@ -1,0 +1,83 @@
+"""Planning evaluation pieces: search set-up from evaluation shards, tables, grouped scoring."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dggn_jax import plan, plan_eval, report
+from dggn_jax.models import ModelConfig, build
+from dggn_jax.models.networks import apply
+from dggn_jax.rig import DEFAULT_RIG
+
+ANGLES = DEFAULT_RIG.view_angles_deg()
+
+
+def _shard(labels, seeds):
+  n = len(labels)
+  return {"label": np.asarray(labels, np.uint8), "valid": np.ones(n, bool),
+          "seed_index": np.asarray(seeds, np.int32), "action": np.arange(n * 6, dtype=np.float32).reshape(n, 6)}
+
+
+def test_searches_start_from_failures_and_cycle_azimuths():
+  shards = [_shard([1, 0, 0, 1, 0, 1], [0, 0, 0, 1, 1, 1]), _shard([1, 1], [0, 0])]
+  s = plan_eval.make_searches(shards, ANGLES, repeats=3, elevation=30.0)
+  assert len(s.scene) == 6 and set(s.scene) == {0}  # scene 1 has no failure to start from
+  failed_rows = {1, 2, 4}
+  starts = {int(a[0]) // 6 for a in s.initial_action}
+  assert starts <= failed_rows
+  assert np.all(ANGLES[s.view, 1] == 30.0)
+  assert len(set(ANGLES[s.view[:3], 0])) == 3  # repeats of one seed see different azimuths
+  one = plan_eval.make_searches(shards, ANGLES, repeats=2, elevation=30.0, max_seeds_per_scene=1)
+  assert set(one.seed) == {0}
+
+
+def test_searches_bad_input():
+  with pytest.raises(ValueError, match="elevation"):
+    plan_eval.make_searches([_shard([0], [0])], ANGLES, repeats=1, elevation=20.0)
+  with pytest.raises(ValueError, match="no failed grasps"):
+    plan_eval.make_searches([_shard([1], [0])], ANGLES, repeats=1, elevation=15.0)
+  with pytest.raises(ValueError, match="repeats"):
+    plan_eval.make_searches([_shard([0], [0])], ANGLES, repeats=0, elevation=15.0)
+
+
+def test_success_table_and_relative_improvement():
+  res = plan.PlanResult(success=np.array([True, False, True, True]), first_success_step=np.array([0, -1, 2, 1]),
+                        actions=None, outcomes=None, num_steps=3, final_state=None)
+  s = plan_eval.Searches(scene=np.array([0, 0, 1, 1]), view=np.zeros(4, int), seed=np.zeros(4, int),
+                         initial_action=np.zeros((4, 6)))
+  row = plan_eval.success_table(res, s, ["mug", "bowl"])
+  assert row["mug"] == 50.0 and row["bowl"] == 100.0 and row["all"] == 75.0
+  assert row["mean_steps_to_success"] == pytest.approx(2.0)
+  rel = plan_eval.relative_improvement({"all": 60.0, "mug": 50.0, "searches": 4}, {"all": 50.0, "mug": 0.0})
+  assert rel == {"all": pytest.approx(20.0), "mug": None}
+
+
+@pytest.mark.parametrize("geometry", [True, False])
+def test_grouped_prediction_equals_repeated_rows(geometry):
+  cfg = ModelConfig(use_geometry=geometry, image_size=32, identity_dim=16, shape_widths=(8, 8),
+                    decoder_widths=(8, 8, 4), state_widths=(8, 8), state_dim=16, local_widths=(8,),
+                    local_dim=8, hidden_dim=16, num_samples=8)
+  graphdef, params = build(cfg)
+  k = jax.random.split(jax.random.PRNGKey(0), 3)
+  m, n = 2, 3
+  rgbd = jax.random.uniform(k[0], (m, 32, 32, 4))
+  view = jnp.tile(jnp.eye(4), (m, 1, 1)).at[:, 2, 3].set(-0.4)
+  acts = jnp.concatenate([jax.random.normal(k[1], (m, n, 3)) * 0.05 + jnp.array([0, 0, 0.1]),
+                          jax.random.normal(k[2], (m, n, 3)) * 0.3], -1)
+  grouped = apply(graphdef, params, "predict_grouped", rgbd, view, acts)
+  flat = apply(graphdef, params, "predict", jnp.repeat(rgbd, n, 0), jnp.repeat(view, n, 0), acts.reshape(-1, 6))
+  assert grouped.shape == (m, n)
+  np.testing.assert_allclose(np.asarray(grouped).ravel(), np.asarray(flat), rtol=1e-4, atol=1e-5)
+
+
+def test_report_tables_bold_the_better_model():
+  outcome = {"dggn": {"15.0": {"mug": 80.0, "all": 70.0}}, "baseline": {"15.0": {"mug": 60.0, "all": 75.0}}}
+  md = report.outcome_markdown(outcome, [15.0], "Table I")
+  assert "| DGGN (15) | **80.00** | 70.00 |" in md
+  assert "| baseline CNN (15) | 60.00 | **75.00** |" in md
+  assert "random guess" in md
+  times = report.times_markdown({"render": {"seconds": 2.0}, "label": {"seconds": 3.5}})
+  assert "**5.5**" in times
