@@ -43,9 +43,19 @@ def _predict_fn(graphdef):
       graphdef, p, "predict", rgbd, view, action))
 
 
-def _grouped_fn(graphdef):
+def grouped_logits_fn(graphdef):
+  """The jitted ``DGGN.predict_grouped`` of a model: (params, rgbd (M, H, W, 4), view (M, 4, 4),
+  actions (M, K, 6)) -> logits (M, K); one per model, shared by evaluation and planning."""
   return _cached_jit("grouped", graphdef, lambda: lambda p, rgbd, view, actions: apply(
       graphdef, p, "predict_grouped", rgbd, view, actions))
+
+
+def category_percent(values: np.ndarray, categories: np.ndarray) -> dict:
+  """{category: 100 * mean of values over its rows, ..., "all": 100 * mean} (categories present)."""
+  values, categories = np.asarray(values, np.float64), np.asarray(categories)
+  row = {c: float(100 * values[categories == c].mean()) for c in CATEGORIES if np.any(categories == c)}
+  row["all"] = float(100 * values.mean())
+  return row
 
 
 def _pad_to(n: int, batch: int) -> int:
@@ -86,7 +96,7 @@ def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
   actions = np.zeros((len(used), k, 6), np.float32)
   actions[inverse, slot] = np.asarray(grasps.action, np.float32)
   m = max(1, min(len(used), batch // k))
-  fn = _grouped_fn(graphdef)
+  fn = grouped_logits_fn(graphdef)
   out = np.zeros((len(used), k), np.float32)
   for idx in _batches(len(used), m):
     rows = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
@@ -119,10 +129,7 @@ def outcome_table(graphdef, params, views: SceneViews, grasps: Grasps, scene_cat
     for v in view_ids:
       logits = view_logits(graphdef, params, views, grasps, int(v), batch)
       correct += (logits > 0) == labels
-    acc = correct / len(view_ids)
-    row = {c: float(100 * acc[cats == c].mean()) for c in CATEGORIES if np.any(cats == c)}
-    row["all"] = float(100 * acc.mean())
-    table[float(el)] = row
+    table[float(el)] = category_percent(correct / len(view_ids), cats)
   return table
 
 

@@ -50,6 +50,7 @@ class Pipeline:
     self.recipe, self.workdir, self.progress = recipe, Path(workdir), progress
     self.workdir.mkdir(parents=True, exist_ok=True)
     self._stage_data = None
+    self._test_data = None
     self._check_recipe()
 
   # ------------------------------------------------------------------------------------------------
@@ -184,14 +185,16 @@ class Pipeline:
 
   # ------------------------------------------------------------------------------------------------
   def test_data(self):
-    """Views, categories, GT voxels and balanced evaluation grasps of the test scenes."""
-    from dggn_jax.scenes import load_scenes
-    from dggn_jax.train.datasets import load_grasps, load_renders
-    scenes = [s for s in load_scenes(self.workdir / "scenes.json") if s.split == "test"]
-    ids = [s.scene_id for s in scenes]
-    views, _ = load_renders(self.workdir, ids)
-    grasps = load_grasps(self.workdir, ids, "labels_eval")
-    return scenes, views, grasps
+    """The test scenes, their views and balanced evaluation grasps; loaded once per pipeline run
+    (evaluate, plan and report all read them)."""
+    if self._test_data is None:
+      from dggn_jax.scenes import load_scenes
+      from dggn_jax.train.datasets import load_grasps, load_renders
+      scenes = [s for s in load_scenes(self.workdir / "scenes.json") if s.split == "test"]
+      ids = [s.scene_id for s in scenes]
+      views, _ = load_renders(self.workdir, ids)
+      self._test_data = (scenes, views, load_grasps(self.workdir, ids, "labels_eval"))
+    return self._test_data
 
   def view_angles(self, scene_id: str) -> np.ndarray:
     with np.load(self.workdir / "renders" / f"{scene_id}.npz") as z:

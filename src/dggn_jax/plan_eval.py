@@ -13,14 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from dggn_jax import plan
+from dggn_jax.evaluate import category_percent, grouped_logits_fn
 from dggn_jax.models import preprocess_rgbd
-from dggn_jax.models.networks import apply
-from dggn_jax.objects.asset import CATEGORIES
 from dggn_jax.train.steps import SceneViews
 
 
@@ -84,12 +82,9 @@ def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_c
   rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)
   view = views.view[s, v]
   m = len(s)
-
-  @jax.jit
-  def score(p, rgbd, view, cands):
-    return apply(graphdef, p, "predict_grouped", rgbd, view, cands.reshape(m, num_candidates, 6)).reshape(-1)
-
-  return lambda cands: score(params, rgbd, view, jnp.asarray(cands, jnp.float32))
+  score = grouped_logits_fn(graphdef)
+  return lambda cands: score(params, rgbd, view,
+                             jnp.asarray(cands, jnp.float32).reshape(m, num_candidates, 6)).reshape(-1)
 
 
 def run_planning(graphdef, params, views: SceneViews, searches: Searches, planner: plan.Planner,
@@ -102,10 +97,8 @@ def run_planning(graphdef, params, views: SceneViews, searches: Searches, planne
 
 def success_table(result: plan.PlanResult, searches: Searches, scene_categories) -> dict:
   """{category: success %, ..., "all": %, "searches": M, "mean_steps_to_success": ...}."""
-  cats = np.asarray(scene_categories)[searches.scene]
   ok = np.asarray(result.success, bool)
-  row = {c: float(100 * ok[cats == c].mean()) for c in CATEGORIES if np.any(cats == c)}
-  row["all"] = float(100 * ok.mean())
+  row = category_percent(ok, np.asarray(scene_categories)[searches.scene])
   row["searches"] = int(len(ok))
   steps = result.first_success_step[ok] + 1
   row["mean_steps_to_success"] = float(steps.mean()) if len(steps) else None
