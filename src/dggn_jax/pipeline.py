@@ -281,7 +281,8 @@ class Pipeline:
     by_id = {t[0]: t for t in triples}
     job = self.recipe.label_job("eval_label")
     executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
-                             backend=job.backend, batch_size=_exec_batch(searches, used), processes=job.processes)
+                             backend=job.backend, batch_size=_exec_batch(searches, used) * len(used),
+                             row_size=_exec_batch(searches, used), processes=job.processes)
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])
@@ -332,7 +333,8 @@ def _take_scenes(views, idx):
 
 
 def _exec_batch(searches, used) -> int:
-  """One MJX batch shape for every scene: the most searches any scene has."""
+  """Grasps per MJX row (one scene's poses of one planning step): the most searches any scene has;
+  a call holds a row for every scene, so a step is one call per collision structure."""
   counts = np.bincount(searches.scene)
   return int(max(counts[used]))
 

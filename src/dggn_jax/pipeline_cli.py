@@ -18,10 +18,21 @@ _STAGE_COMMANDS = {"evaluate": "outcome accuracy by category x elevation and sha
                    "report": "the markdown report and its figures"}
 
 
-def _run(recipe_name, workdir, stages, progress=True, overrides=()) -> int:
+def enable_compile_cache(path: Path) -> None:
+  """JAX's persistent compilation cache in ``path``: a resumed or repeated run loads the compiled
+  MJX trials and training steps instead of compiling them again (tens of seconds each on a GPU)."""
+  import jax
+  path.mkdir(parents=True, exist_ok=True)
+  jax.config.update("jax_compilation_cache_dir", str(path))
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cache=True) -> int:
   from dggn_jax.pipeline import STAGES, Pipeline
   from dggn_jax.recipe import load_recipe
   recipe = load_recipe(recipe_name, overrides or ())
+  if compile_cache:
+    enable_compile_cache(Path(workdir) / "xla_cache")
   stages = list(stages or STAGES)
   t0 = time.perf_counter()
   pipe = Pipeline(recipe, workdir, progress=progress)
@@ -35,15 +46,18 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=()) -> int:
 
 
 def _quickstart(args) -> int:
-  return _run("quickstart", args.workdir, args.stages, not args.no_progress, args.set)
+  return _run("quickstart", args.workdir, args.stages, not args.no_progress, args.set,
+              not args.no_compile_cache)
 
 
 def _reproduce(args) -> int:
-  return _run(args.recipe, args.workdir, args.stages, not args.no_progress, args.set)
+  return _run(args.recipe, args.workdir, args.stages, not args.no_progress, args.set,
+              not args.no_compile_cache)
 
 
 def _stage(name):
-  return lambda args: _run(args.recipe, args.workdir, [name], not args.no_progress, args.set)
+  return lambda args: _run(args.recipe, args.workdir, [name], not args.no_progress, args.set,
+                           not args.no_compile_cache)
 
 
 def register(subparsers, name: str) -> None:
@@ -77,6 +91,9 @@ def register(subparsers, name: str) -> None:
                  help="override a recipe setting (TOML value), e.g. --set shape.steps=100 "
                  "--set 'model.projector_impl=\"pallas\"'; repeatable")
   p.add_argument("--no-progress", action="store_true", help="no progress bars")
+  p.add_argument("--no-compile-cache", action="store_true",
+                 help="do not keep compiled programs in WORKDIR/xla_cache (kept by default, so a "
+                 "resumed or repeated run skips recompilation)")
 
 
 def register_quickstart(subparsers):

@@ -2,8 +2,9 @@
 
 ``SceneExecutor`` holds one trial model per scene (built and settled once, with the settings the
 scene's labels were made with) and runs a batch of (scene, action) rows, grouped by scene, on the
-chosen backend: ``mjx`` (``BatchLabeller``, batched on the accelerator, one fixed batch shape so
-the compiled program is reused step after step) or ``mujoco`` (the same trial in C MuJoCo,
+chosen backend: ``mjx`` (``MultiSceneLabeller``: the rows of all scenes of one collision
+structure in full batches of one fixed shape, so one compiled program serves every planning step
+of every scene of that structure) or ``mujoco`` (the same trial in C MuJoCo,
 in-process for small groups, a process pool for large ones).
 """
 
@@ -25,28 +26,40 @@ class SceneExecutor:
   """Outcomes of grasps in several scenes. scenes: (scene_id, asset, pose) triples."""
 
   def __init__(self, scenes: Sequence[tuple], settings: TrialSettings, *, backend: str = "mujoco",
-               gripper: GripperSpec = GripperSpec(), batch_size: int = 256, processes: int = 0):
+               gripper: GripperSpec = GripperSpec(), batch_size: int = 256, processes: int = 0,
+               row_size: int | None = None):
+    """``batch_size``: grasps per MJX call; ``row_size``: grasps per row of one scene (default
+    128 when it divides the batch, else the batch; see ``MultiSceneLabeller``)."""
     if backend not in ("mjx", "mujoco"):
       raise ValueError(f"backend must be 'mjx' or 'mujoco', got {backend!r}")
     if not scenes:
       raise ValueError("SceneExecutor needs at least one scene")
     self.backend, self.batch_size, self.processes = backend, int(batch_size), int(processes)
+    self.row_size = row_size
     self.models: list[TrialModel] = [build_trial_model(asset, pose, gripper, settings)
                                      for _, asset, pose in scenes]
     self.scene_ids = [str(s[0]) for s in scenes]
-    self._labellers: dict[int, object] = {}
+    self._trials: list | None = None
+    self._labeller = None
 
-  def _mjx(self, i: int):
-    if i not in self._labellers:
-      from dggn_jax.sim.label import BatchLabeller
+  def _mjx(self):
+    if self._labeller is None:
+      import jax
+      from dggn_jax.sim.label import _row_size
+      from dggn_jax.sim.multi import MultiSceneLabeller
       from dggn_jax.sim.trial import make_mjx_trial
-      self._labellers[i] = BatchLabeller(make_mjx_trial(self.models[i]), self.batch_size)
-    return self._labellers[i]
+      self._trials = [make_mjx_trial(m) for m in self.models]
+      ndev = len(jax.devices())
+      row = self.row_size or _row_size(self.batch_size, ndev)
+      row = -(-int(row) // ndev) * ndev
+      self._labeller = MultiSceneLabeller(row, max(1, self.batch_size // row))
+    return self._labeller
 
   def run_scene(self, i: int, actions: np.ndarray) -> dict[str, np.ndarray]:
     actions = np.asarray(actions, np.float64)
     if self.backend == "mjx":
-      return self._mjx(i)(actions.astype(np.float32))
+      labeller = self._mjx()
+      return labeller([self._trials[i]], [actions.astype(np.float32)])[0]
     if len(actions) < _POOL_MIN_ROWS or self.processes == 1:
       return reference_trials(self.models[i], actions)
     return run_reference(self.models[i], actions, processes=self.processes or None)
@@ -60,6 +73,14 @@ class SceneExecutor:
     if np.any((scene_index < 0) | (scene_index >= len(self.models))):
       raise ValueError(f"scene_index out of range [0, {len(self.models)})")
     out = np.zeros(len(actions), bool)
+    if self.backend == "mjx":  # every scene in one labeller call: full batches across scenes
+      labeller = self._mjx()
+      scenes = [int(i) for i in np.unique(scene_index)]
+      rows = [np.flatnonzero(scene_index == i) for i in scenes]
+      res = labeller([self._trials[i] for i in scenes], [actions[r].astype(np.float32) for r in rows])
+      for r, res_i in zip(rows, res):
+        out[r] = np.asarray(res_i["success"], bool)
+      return out
     for i in np.unique(scene_index):
       rows = np.flatnonzero(scene_index == i)
       out[rows] = np.asarray(self.run_scene(int(i), actions[rows])["success"], bool)

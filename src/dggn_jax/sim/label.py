@@ -32,9 +32,13 @@ from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import run_reference
 from dggn_jax.sim.seeds import POS_STD, ROT_STD, antipodal_seeds, balanced_selection, perturb
 from dggn_jax.sim.settings import LABEL_SETTINGS, TrialSettings
+from dggn_jax.sim.multi import MultiSceneLabeller, group_by_structure
 from dggn_jax.sim.trial import TrialResult, make_mjx_trial, trial
 
 Scene = tuple[str, ObjectAsset, ObjectPose]
+
+MJX_ROW = 128  # grasps per row of a multi-scene MJX batch (one scene per row)
+POOL_MIN_SCENES = 8  # fewer scenes are prepared in-process: a spawn pool's start-up costs seconds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +56,7 @@ class LabelJob:
   pos_std: float = POS_STD  # metres
   rot_std: float = ROT_STD  # radians
   backend: str = "mjx"
-  processes: int = 0  # backend "mujoco": worker processes, 0 = all cores
+  processes: int = 0  # worker processes, 0 = all cores ("mujoco": trials; "mjx": seed sampling)
 
   def __post_init__(self):
     if not (self.pos_std >= 0 and self.rot_std >= 0):
@@ -123,6 +127,74 @@ def _pose_dict(p: ObjectPose) -> dict:
   return {"pos": [float(x) for x in p.pos], "quat": [float(x) for x in p.quat]}
 
 
+@dataclasses.dataclass
+class _Prepared:
+  """A scene made ready for simulation: its seeds, the perturbed grasps, and its random state."""
+  scene_id: str
+  object_meta: dict
+  pose: ObjectPose
+  settled_pose: ObjectPose
+  shard_seed: int
+  rng: np.random.Generator  # continues after the perturbations (balanced selection draws from it)
+  seeds: np.ndarray
+  actions: np.ndarray  # (N, 6) float32
+  seed_index: np.ndarray  # (N,) int32
+  mjx_trial: object = None  # MjxTrial with host (NumPy) leaves, backend "mjx" only
+
+
+def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gripper: GripperSpec,
+             with_mjx: bool) -> tuple[_Prepared, object]:
+  """(prepared scene, its TrialModel): settle, sample seeds, perturb; all C MuJoCo / NumPy."""
+  scene_id, asset, pose = scene
+  sseed = shard_seed(seed, scene_id)
+  rng = np.random.default_rng(sseed)
+  tm = build_trial_model(asset, pose, gripper, settings)
+  seeds = antipodal_seeds(tm, asset, job.num_seeds, rng)
+  draws = job.per_seed * (job.oversample if job.balanced else 1)
+  if len(seeds):
+    actions, seed_index = perturb(seeds, draws, rng, pos_std=job.pos_std, rot_std=job.rot_std)
+  else:
+    actions, seed_index = np.zeros((0, 6)), np.zeros(0, np.int32)
+  mt = jax.tree.map(np.asarray, make_mjx_trial(tm)) if with_mjx else None
+  prep = _Prepared(str(scene_id), asset.metadata(), pose, tm.settled_pose, sseed, rng, seeds,
+                   actions.astype(np.float32), seed_index.astype(np.int32), mt)
+  return prep, tm
+
+
+def _prepare_mjx(args) -> _Prepared:
+  return _prepare(*args, with_mjx=True)[0]
+
+
+def _finish(p: _Prepared, res: dict, settings: TrialSettings, gripper: GripperSpec, job: LabelJob,
+            seed: int) -> tuple[dict, dict]:
+  """Shard arrays and metadata from a prepared scene and its trial results."""
+  actions, seed_index = p.actions, p.seed_index
+  dropped = np.zeros(0, np.int64)
+  if job.balanced and len(actions):
+    keep, dropped = balanced_selection(res["success"], res["valid"], seed_index, job.per_seed, p.rng)
+    actions, seed_index = actions[keep], seed_index[keep]
+    res = {k: np.asarray(v)[keep] for k, v in res.items()}
+  n = len(actions)
+  arrays = {
+      "scene_id": np.full(n, p.scene_id), "seed_index": seed_index.astype(np.int32),
+      "action": actions.astype(np.float32), "label": np.asarray(res["success"], np.uint8),
+      "valid": np.asarray(res["valid"], bool), "in_collision": np.asarray(res["in_collision"], bool),
+      "seeds": p.seeds.astype(np.float32).reshape(-1, 6)}
+  meta = {
+      "schema_version": SCHEMA_VERSION, "scene_id": p.scene_id, "object": p.object_meta,
+      "scene_pose": _pose_dict(p.pose), "settled_pose": _pose_dict(p.settled_pose),
+      "settings": settings.to_dict(), "gripper": gripper.to_dict(), "job": job.to_dict(),
+      "seed": int(seed), "shard_seed": p.shard_seed, "dropped_seeds": [int(s) for s in dropped],
+      "counts": {"grasps": n, "successes": int(arrays["label"].sum()),
+                 "invalid": int((~arrays["valid"]).sum()),
+                 "in_collision": int(arrays["in_collision"].sum()), "seeds_found": len(p.seeds),
+                 "seeds_wanted": job.num_seeds}}
+  return arrays, meta
+
+
+_NO_RESULTS = {"success": np.zeros(0, bool), "valid": np.zeros(0, bool), "in_collision": np.zeros(0, bool)}
+
+
 def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
                 gripper: GripperSpec = GripperSpec(), devices=None,
                 processes: int | None = None) -> tuple[dict, dict]:
@@ -131,41 +203,14 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
   ``processes`` overrides ``job.processes`` for the C MuJoCo backend (the labels do not depend on
   it; ``label_scenes`` passes 1 when it already runs one scene per worker process).
   """
-  scene_id, asset, pose = scene
-  sseed = shard_seed(seed, scene_id)
-  rng = np.random.default_rng(sseed)
-  tm = build_trial_model(asset, pose, gripper, settings)
-  seeds = antipodal_seeds(tm, asset, job.num_seeds, rng)
-  draws = job.per_seed * (job.oversample if job.balanced else 1)
-  actions, seed_index = perturb(seeds, draws, rng, pos_std=job.pos_std, rot_std=job.rot_std) if len(seeds) else (np.zeros((0, 6)), np.zeros(0, np.int32))
-  actions = actions.astype(np.float32)
-  if not len(actions):
-    res = {"success": np.zeros(0, bool), "valid": np.zeros(0, bool), "in_collision": np.zeros(0, bool)}
+  prep, tm = _prepare(scene, settings, seed, job, gripper, with_mjx=False)
+  if not len(prep.actions):
+    res = _NO_RESULTS
   elif job.backend == "mujoco":
-    res = run_reference(tm, actions, processes=processes or job.processes or None)
+    res = run_reference(tm, prep.actions, processes=processes or job.processes or None)
   else:
-    res = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)(actions)
-  dropped = np.zeros(0, np.int64)
-  if job.balanced and len(actions):
-    keep, dropped = balanced_selection(res["success"], res["valid"], seed_index, job.per_seed, rng)
-    actions, seed_index = actions[keep], seed_index[keep]
-    res = {k: np.asarray(v)[keep] for k, v in res.items()}
-  n = len(actions)
-  arrays = {
-      "scene_id": np.full(n, str(scene_id)), "seed_index": seed_index.astype(np.int32),
-      "action": actions.astype(np.float32), "label": np.asarray(res["success"], np.uint8),
-      "valid": np.asarray(res["valid"], bool), "in_collision": np.asarray(res["in_collision"], bool),
-      "seeds": seeds.astype(np.float32).reshape(-1, 6)}
-  meta = {
-      "schema_version": SCHEMA_VERSION, "scene_id": str(scene_id), "object": asset.metadata(),
-      "scene_pose": _pose_dict(pose), "settled_pose": _pose_dict(tm.settled_pose),
-      "settings": settings.to_dict(), "gripper": gripper.to_dict(), "job": job.to_dict(),
-      "seed": int(seed), "shard_seed": sseed, "dropped_seeds": [int(s) for s in dropped],
-      "counts": {"grasps": n, "successes": int(arrays["label"].sum()),
-                 "invalid": int((~arrays["valid"]).sum()),
-                 "in_collision": int(arrays["in_collision"].sum()), "seeds_found": len(seeds),
-                 "seeds_wanted": job.num_seeds}}
-  return arrays, meta
+    res = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)(prep.actions)
+  return _finish(prep, res, settings, gripper, job, seed)
 
 
 def _same_config(meta: dict, settings: TrialSettings, gripper: GripperSpec, job: LabelJob,
@@ -176,12 +221,13 @@ def _same_config(meta: dict, settings: TrialSettings, gripper: GripperSpec, job:
 
 def label_scenes(scenes: Sequence[Scene], out_dir, settings: TrialSettings = LABEL_SETTINGS,
                  seed: int = 0, *, job: LabelJob = LabelJob(), gripper: GripperSpec = GripperSpec(),
-                 devices=None, progress: bool = True) -> list[Path]:
+                 devices=None, progress: bool = True, stats: dict | None = None) -> list[Path]:
   """Label every scene into ``out_dir/shard_<scene_id>.npz``; returns all shard paths in order.
 
   A shard that exists with the same settings, gripper, job and seed is skipped (resume); one that
   exists with different ones raises ValueError (delete it or pick another ``out_dir``); an
-  unreadable one is relabelled.
+  unreadable one is relabelled. ``stats``, if given, receives the MJX backend's timings: seconds
+  preparing scenes (seed sampling) and per structure group the labeller's log.
   """
   out_dir = Path(out_dir)
   out_dir.mkdir(parents=True, exist_ok=True)
@@ -207,7 +253,7 @@ def label_scenes(scenes: Sequence[Scene], out_dir, settings: TrialSettings = LAB
              dynamic_ncols=True)
   done = succ = kept = 0
   start = time.perf_counter()
-  for path, (arrays, meta) in _labelled(todo, settings, seed, job, gripper, devices):
+  for path, (arrays, meta) in _labelled(todo, settings, seed, job, gripper, devices, progress, stats):
     write_shard(path, arrays, meta)
     done += draws
     succ += meta["counts"]["successes"]
@@ -224,19 +270,65 @@ def _label_one(args):
   return path, label_scene(scene, settings, seed, job, gripper, processes=1)
 
 
-def _labelled(todo, settings, seed, job, gripper, devices):
+def _row_size(batch_size: int, ndev: int) -> int:
+  """Grasps per row of the multi-scene batch: 128 when it divides the batch, else the batch."""
+  return MJX_ROW if batch_size % MJX_ROW == 0 and MJX_ROW % ndev == 0 else batch_size
+
+
+def _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, stats):
+  """MJX: prepare every scene (C MuJoCo seeds, on a CPU process pool when there are several),
+  then label all of them with one ``MultiSceneLabeller``, structure group after structure group,
+  so every call is full and every group compiles once; a group's shards are yielded (written)
+  as soon as it is done."""
+  import multiprocessing as mp
+  import os
+  args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
+  t0 = time.perf_counter()
+  if procs > 1 and len(todo) >= POOL_MIN_SCENES:
+    ctx = mp.get_context("spawn")
+    saved = os.environ.get("JAX_PLATFORMS")
+    os.environ["JAX_PLATFORMS"] = "cpu"  # workers only run C MuJoCo and NumPy: keep them off the GPU
+    try:
+      with ctx.Pool(min(procs, len(todo))) as pool:
+        prepared = list(tqdm(pool.imap(_prepare_mjx, args), total=len(args), desc="seeds",
+                             unit="scene", dynamic_ncols=True, disable=not progress,
+                             position=1, leave=False))
+    finally:
+      if saved is None:
+        os.environ.pop("JAX_PLATFORMS", None)
+      else:
+        os.environ["JAX_PLATFORMS"] = saved
+  else:
+    prepared = [_prepare_mjx(a) for a in args]
+  devices = tuple(devices or jax.devices())
+  row = _row_size(job.batch_size, len(devices))
+  labeller = MultiSceneLabeller(row, max(1, job.batch_size // row), devices)
+  trials = [p.mjx_trial for p in prepared]
+  if stats is not None:
+    stats.update(prepare_s=round(time.perf_counter() - t0, 2), groups=labeller.log)
+  for group in group_by_structure(trials):
+    results = labeller([trials[i] for i in group], [prepared[i].actions for i in group])
+    for i, res in zip(group, results):
+      res = res if len(prepared[i].actions) else _NO_RESULTS
+      yield todo[i][1], _finish(prepared[i], res, settings, gripper, job, seed)
+
+
+def _labelled(todo, settings, seed, job, gripper, devices, progress=False, stats=None):
   """(path, (arrays, meta)) of every scene to do, as each finishes.
 
-  MJX labels scene after scene (each batch fills the devices). C MuJoCo with several processes
-  labels whole scenes in parallel, one per worker of one pool that lives for the whole job (a pool
-  per scene would pay the workers' start-up, about a second each, for every scene; and a scene's
-  seed sampling and settling are serial work that this spreads over the cores too). Each shard's
-  labels depend on its own seed alone, so the order of completion does not change them.
+  MJX: see ``_mjx_labelled``. C MuJoCo with several processes labels whole scenes in parallel,
+  one per worker of one pool that lives for the whole job (a pool per scene would pay the
+  workers' start-up, about a second each, for every scene; and a scene's seed sampling and
+  settling are serial work that this spreads over the cores too). Each shard's labels depend on
+  its own seed alone, so the order of completion does not change them.
   """
   import multiprocessing as mp
   import os
   procs = job.processes or os.cpu_count() or 1
-  if job.backend != "mujoco" or procs == 1 or len(todo) < 2:
+  if job.backend == "mjx":
+    yield from _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, stats)
+    return
+  if procs == 1 or len(todo) < 2:
     for scene, path in todo:
       yield path, label_scene(scene, settings, seed, job, gripper, devices)
     return

@@ -24,6 +24,8 @@ Outcome (the same definition in ``dggn_jax.sim.reference``):
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,19 +68,34 @@ class MjxTrial:
   max_speed: float = struct.field(pytree_node=False)
 
 
-def _put_model(m) -> mjx.Model:
-  """``mjx.put_model`` with the static (hashed) mesh fields that stepping never reads zeroed.
+# Model fields that stepping never reads once ``put_model`` has built the convex hulls
+# (``mesh_convex``): only ray casting and height fields use them. MJX keeps them as NumPy arrays,
+# i.e. as part of the jit cache key, so two objects with different triangle meshes (or merely
+# different vertex orders) would never share a compiled trial.
+_UNREAD_MESH_COUNTS = ("nmeshvert", "nmeshnormal", "nmeshtexcoord", "nmeshface", "nmeshgraph",
+                       "nmeshpoly", "nmeshpolyvert", "nmeshpolymap")
+# Likewise never read by MJX's step (C MuJoCo's shortcut flags for coinciding frames, the model's
+# hash, the offsets of names): zeroed.
+_UNREAD_ZEROED = ("body_sameframe", "geom_sameframe", "site_sameframe", "signature")
 
-  MJX keeps ``mesh_vert``, ``mesh_normal``, ``mesh_pos`` and ``geom_rbound_hfield`` as NumPy arrays,
-  i.e. as part of the jit cache key, although after ``put_model`` only ray casting and height fields
-  read them. Zeroing them lets every scene whose collision meshes have the same sizes (vertex /
-  face counts per piece) reuse one compiled trial instead of compiling per object.
+
+def _put_model(m) -> mjx.Model:
+  """``mjx.put_model`` with the static mesh fields that stepping never reads emptied.
+
+  Every ``mesh_*`` array becomes zero-length and the mesh size counters 0 (``nmesh`` stays);
+  ``geom_rbound_hfield``, the frame shortcut flags, the signature and the name offsets are zeroed, so scenes whose trial models differ only in their meshes'
+  geometry share one compiled program (``dggn_jax.sim.multi`` pads the hulls themselves). The
+  trial never casts rays on this model (rendering builds its own).
   """
   model = mjx.put_model(m)
-  zero = lambda a: np.zeros_like(np.asarray(a))
-  impl = model._impl.replace(geom_rbound_hfield=zero(model._impl.geom_rbound_hfield))
-  return model.replace(mesh_vert=zero(model.mesh_vert), mesh_normal=zero(model.mesh_normal),
-                       mesh_pos=zero(model.mesh_pos), _impl=impl)
+  impl = model._impl.replace(geom_rbound_hfield=np.zeros_like(np.asarray(model._impl.geom_rbound_hfield)))
+  empty = {f.name: np.zeros((0,) + np.shape(getattr(model, f.name))[1:], np.asarray(getattr(model, f.name)).dtype)
+           for f in dataclasses.fields(model) if f.name.startswith("mesh_")}
+  counts = {name: 0 for name in _UNREAD_MESH_COUNTS if hasattr(model, name)}
+  zeroed = {f.name: np.zeros_like(np.asarray(getattr(model, f.name)))
+            for f in dataclasses.fields(model)
+            if f.name in _UNREAD_ZEROED or (f.name.startswith("name_") and f.name.endswith("adr"))}
+  return model.replace(_impl=impl, **empty, **counts, **zeroed)
 
 
 def make_mjx_trial(tm: TrialModel) -> MjxTrial:

@@ -1,0 +1,222 @@
+"""Batched MJX trials over many scenes at once: one compiled program per collision structure.
+
+``BatchLabeller`` runs one scene per call, so a scene of 1,000 grasps fills an 8,192-grasp batch
+one-eighth, and every object compiles its own program: MJX's collision driver traces one kernel
+per (geom type, mesh) pair and its static model fields are part of the jit cache key, so two cups
+whose hulls differ by two faces never share a program. On a GPU, compiling the trial costs tens of
+seconds; the paper's 202 scenes were 202 compilations.
+
+Here trials of many scenes share one call and one program:
+
+* ``trial.make_mjx_trial`` already blanks the mesh fields that stepping never reads (so the jit
+  key holds only what the dynamics use).
+* ``structure_key`` groups scenes whose trial models have the same pytree structure and leaf
+  shapes, apart from the sizes of their convex hulls (face, edge and vertex counts per piece).
+* ``pad_hulls`` brings a group's hulls to common sizes by repeating a hull's last vertex, face
+  (with its normal) and edge at the end; face polygons are widened the way MJX does it itself
+  (repeating their last corner). Every collision routine takes arg-max / max / min over these
+  rows, and a repeated row ties with its original and comes later, so the result is unchanged
+  (tested: padded and unpadded models give the same labels).
+* ``MultiSceneLabeller`` stacks a group's models, packs every scene's grasps into rows of
+  ``row_size`` grasps (one scene per row) and runs ``rows_per_call`` rows per call of
+  ``vmap(vmap(trial, (None, 0)), (0, 0))``: the batch fills with grasps of many scenes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+from typing import Sequence
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from dggn_jax.sim.trial import MjxTrial, TrialResult, trial
+
+RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(TrialResult))
+
+
+def _hulls(model) -> tuple:
+  return model._impl.mesh_convex
+
+
+def _with_hulls(model, hulls) -> object:
+  return model.replace(_impl=model._impl.replace(mesh_convex=tuple(hulls)))
+
+
+def _models(mt: MjxTrial) -> tuple:
+  return (mt.model,) if mt.check_model is mt.model else (mt.model, mt.check_model)
+
+
+def _replace_models(mt: MjxTrial, models: Sequence) -> MjxTrial:
+  if len(models) == 1:
+    return mt.replace(model=models[0], check_model=models[0])
+  return mt.replace(model=models[0], check_model=models[1])
+
+
+def hull_sizes(mt: MjxTrial) -> tuple:
+  """Per model, per mesh: (vertices, faces, face width, edges), or None for a mesh without a hull."""
+  return tuple(tuple(None if c is None else (c.vert.shape[0], c.face.shape[0], c.face.shape[1],
+                                             c.edge.shape[0]) for c in _hulls(m))
+               for m in _models(mt))
+
+
+def structure_key(mt: MjxTrial):
+  """Hashable key: trials with equal keys can be padded to one shape and share one program."""
+  stripped = _replace_models(mt, [_with_hulls(m, [None] * len(_hulls(m))) for m in _models(mt)])
+  leaves, treedef = jax.tree.flatten(stripped)
+  hulls_present = tuple(tuple(c is None for c in _hulls(m)) for m in _models(mt))
+  return treedef, tuple(np.shape(x) for x in leaves), tuple(str(np.asarray(x).dtype) for x in leaves), hulls_present
+
+
+def _pad_rows(x: np.ndarray, n: int) -> np.ndarray:
+  x = np.asarray(x)
+  if x.shape[0] == n:
+    return x
+  return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)])
+
+
+def _pad_hull(c, nvert: int, nface: int, width: int, nedge: int):
+  face = np.asarray(c.face)
+  if face.shape[1] < width:
+    face = np.pad(face, ((0, 0), (0, width - face.shape[1]), (0, 0)), mode="edge")
+  return c.replace(vert=_pad_rows(c.vert, nvert), face=_pad_rows(face, nface),
+                   face_normal=_pad_rows(c.face_normal, nface), edge=_pad_rows(c.edge, nedge),
+                   edge_face_normal=_pad_rows(c.edge_face_normal, nedge))
+
+
+def pad_hulls(trials: Sequence[MjxTrial]) -> list[MjxTrial]:
+  """The trials (one ``structure_key``) with every hull padded to the group's largest sizes."""
+  if len({structure_key(t) for t in trials}) > 1:
+    raise ValueError("pad_hulls needs trials of one structure_key")
+  sizes = [hull_sizes(t) for t in trials]
+  out = []
+  for t in trials:
+    models = []
+    for mi, m in enumerate(_models(t)):
+      hulls = []
+      for hi, c in enumerate(_hulls(m)):
+        if c is None:
+          hulls.append(None)
+          continue
+        target = np.max([s[mi][hi] for s in sizes], axis=0)
+        hulls.append(_pad_hull(c, *(int(v) for v in target)))
+      models.append(_with_hulls(m, hulls))
+    out.append(_replace_models(t, models))
+  return out
+
+
+def group_by_structure(trials: Sequence[MjxTrial]) -> list[list[int]]:
+  """Indices of ``trials`` grouped by ``structure_key``, groups in order of first appearance."""
+  groups: dict = {}
+  for i, t in enumerate(trials):
+    groups.setdefault(structure_key(t), []).append(i)
+  return list(groups.values())
+
+
+@functools.lru_cache(maxsize=None)
+def _rows_fn(devices: tuple):
+  mesh = Mesh(np.array(devices), ("data",))
+  replicated = NamedSharding(mesh, PartitionSpec())
+  grasps = NamedSharding(mesh, PartitionSpec(None, "data"))
+  fn = jax.jit(jax.vmap(jax.vmap(trial, in_axes=(None, 0)), in_axes=(0, 0)),
+               in_shardings=(replicated, grasps), out_shardings=grasps)
+  return fn, replicated, grasps
+
+
+class MultiSceneLabeller:
+  """Labels the grasps of many scenes, many scenes per call.
+
+  ``rows_per_call * row_size`` grasps per call; ``row_size`` must be a multiple of the device count
+  (a row's grasps are spread over the devices). A scene of N grasps takes ceil(N / row_size) rows,
+  its last row padded with copies of its first grasp (dropped from the results). The results do
+  not depend on the packing: every trial is independent.
+  """
+
+  def __init__(self, row_size: int = 128, rows_per_call: int = 64,
+               devices: Sequence[jax.Device] | None = None):
+    self.devices = tuple(devices or jax.devices())
+    if row_size < 1 or rows_per_call < 1:
+      raise ValueError(f"row_size and rows_per_call must be >= 1, got {row_size}, {rows_per_call}")
+    if row_size % len(self.devices):
+      raise ValueError(f"row_size {row_size} must be a multiple of the {len(self.devices)} devices")
+    self.row_size, self.rows_per_call = int(row_size), int(rows_per_call)
+    self._fn, self._replicated, self._grasps = _rows_fn(self.devices)
+    self.calls = 0
+    self.programs: set = set()  # structure keys seen (one compiled program each)
+    self.log: list[dict] = []  # per group: scenes, grasps, calls, seconds, first call's seconds
+
+  def __call__(self, trials: Sequence[MjxTrial], actions: Sequence[np.ndarray],
+               on_group_done=None) -> list[dict[str, np.ndarray]]:
+    """Per scene, the trial results of its actions (N_i, 6) as a dict of (N_i,) arrays.
+
+    ``on_group_done(indices, results)`` is called after each structure group, so a caller can
+    write the finished scenes before the next group starts (resumable jobs).
+    """
+    if len(trials) != len(actions):
+      raise ValueError(f"{len(trials)} trials but {len(actions)} action arrays")
+    acts = []
+    for i, a in enumerate(actions):
+      a = np.asarray(a, np.float32)
+      if a.size == 0:
+        a = a.reshape(0, 6)
+      if a.ndim != 2 or a.shape[1] != 6:
+        raise ValueError(f"actions[{i}] must be (N, 6), got {a.shape}")
+      acts.append(a)
+    results: list = [None] * len(trials)
+    for group in group_by_structure(trials):
+      todo = [i for i in group if len(acts[i])]
+      for i in group:
+        if not len(acts[i]):
+          results[i] = {k: np.zeros(0, np.float32 if k == "object_rise" else bool) for k in RESULT_FIELDS}
+      if todo:
+        for i, res in zip(todo, self._group([trials[i] for i in todo], [acts[i] for i in todo])):
+          results[i] = res
+      if on_group_done is not None:
+        on_group_done(group, [results[i] for i in group])
+    return results
+
+  def _group(self, trials: list[MjxTrial], acts: list[np.ndarray]) -> list[dict]:
+    t0 = time.perf_counter()
+    new_program = structure_key(trials[0]) not in self.programs
+    self.programs.add(structure_key(trials[0]))
+    padded = pad_hulls(trials)
+    stacked = jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *padded),
+                             self._replicated)
+    g = self.row_size
+    rows_scene, rows_actions = [], []
+    for k, a in enumerate(acts):
+      for s in range(0, len(a), g):
+        chunk = a[s:s + g]
+        if len(chunk) < g:
+          chunk = np.concatenate([chunk, np.repeat(chunk[:1], g - len(chunk), 0)])
+        rows_scene.append(k)
+        rows_actions.append(chunk)
+    rows_scene = np.asarray(rows_scene)
+    rows_actions = np.stack(rows_actions)
+    outs = []
+    first = None
+    for r in range(0, len(rows_scene), self.rows_per_call):
+      idx = rows_scene[r:r + self.rows_per_call]
+      act = rows_actions[r:r + self.rows_per_call]
+      n = len(idx)
+      if n < self.rows_per_call:  # pad with copies of the first row: one batch shape per group
+        idx = np.concatenate([idx, np.repeat(idx[:1], self.rows_per_call - n)])
+        act = np.concatenate([act, np.repeat(act[:1], self.rows_per_call - n, 0)])
+      models = jax.tree.map(lambda x: x[idx], stacked)
+      res = self._fn(models, jax.device_put(act, self._grasps))
+      self.calls += 1
+      outs.append({k: np.asarray(getattr(res, k))[:n] for k in RESULT_FIELDS})
+      if first is None:
+        first = time.perf_counter() - t0
+    merged = {k: np.concatenate([o[k] for o in outs]) for k in RESULT_FIELDS}
+    self.log.append({"scenes": len(acts), "grasps": int(sum(len(a) for a in acts)),
+                     "calls": -(-len(rows_scene) // self.rows_per_call), "new_program": new_program,
+                     "seconds": round(time.perf_counter() - t0, 3), "first_call_s": round(first, 3)})
+    per_scene = []
+    for k, a in enumerate(acts):
+      rows = np.flatnonzero(rows_scene == k)
+      per_scene.append({f: merged[f][rows].reshape(-1)[:len(a)] for f in RESULT_FIELDS})
+    return per_scene

@@ -1,0 +1,106 @@
+"""Multi-scene MJX labelling: one program for several scenes, hull padding leaves labels unchanged."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dggn_jax.scene import ObjectPose
+from dggn_jax.sim.label import BatchLabeller
+from dggn_jax.sim.model import build_trial_model
+from dggn_jax.sim.multi import (MultiSceneLabeller, _hulls, _pad_hull, _with_hulls, group_by_structure,
+                                hull_sizes, pad_hulls, structure_key)
+from dggn_jax.sim.primitives import box_asset, cylinder_asset
+from dggn_jax.sim.seeds import antipodal_seeds, perturb
+from dggn_jax.sim.trial import make_mjx_trial
+
+from test_sim import BATCH, SETTINGS  # one compiled per-scene trial serves both files
+
+POSE = ObjectPose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+
+
+def _grasps(tm, asset, n, seed):
+  rng = np.random.default_rng(seed)
+  seeds = antipodal_seeds(tm, asset, 3, rng)
+  near, _ = perturb(seeds, n // len(seeds) + 1, rng, pos_std=0.01, rot_std=math.radians(5))
+  return near[:n].astype(np.float32)
+
+
+def _enlarged(mt, extra=3):
+  """The trial with every hull given ``extra`` repeated vertices, faces and edges."""
+  hulls = [None if c is None else _pad_hull(c, c.vert.shape[0] + extra, c.face.shape[0] + extra,
+                                            c.face.shape[1] + 1, c.edge.shape[0] + extra)
+           for c in _hulls(mt.model)]
+  model = _with_hulls(mt.model, hulls)
+  return mt.replace(model=model, check_model=model)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+  a, b = box_asset(size=(0.05, 0.08, 0.12)), box_asset(size=(0.04, 0.06, 0.10), name="box2")
+  out = []
+  for asset, n, seed in ((a, 20, 0), (b, 13, 1)):
+    tm = build_trial_model(asset, POSE, settings=SETTINGS)
+    out.append((tm, make_mjx_trial(tm), _grasps(tm, asset, n, seed)))
+  return out
+
+
+def test_objects_with_different_meshes_share_a_structure_and_padding_reaches_the_largest(scenes):
+  (_, ma, _), (_, mb, _) = scenes
+  assert structure_key(ma) == structure_key(mb)
+  big = _enlarged(mb)
+  assert structure_key(big) == structure_key(ma)  # hull sizes are not part of the key
+  padded = pad_hulls([ma, big])
+  assert hull_sizes(padded[0]) == hull_sizes(padded[1]) == hull_sizes(big)
+  cyl = make_mjx_trial(build_trial_model(cylinder_asset(), POSE, settings=SETTINGS))
+  assert structure_key(cyl) == structure_key(ma)  # one convex piece each
+  with pytest.raises(ValueError, match="structure_key"):
+    pad_hulls([ma, make_mjx_trial(build_trial_model(
+        __import__("dggn_jax.sim.primitives", fromlist=["bowl_asset"]).bowl_asset(), POSE,
+        settings=SETTINGS))])
+
+
+def test_multi_scene_labels_equal_per_scene_labels_with_padded_hulls(scenes):
+  """Two scenes, one with enlarged hulls, packed 8 grasps a row, 3 rows a call: every field equals
+  the per-scene BatchLabeller's (unpadded model) result."""
+  (_, ma, acts_a), (_, mb, acts_b) = scenes
+  ref = [BatchLabeller(ma, BATCH)(acts_a), BatchLabeller(mb, BATCH)(acts_b)]
+  labeller = MultiSceneLabeller(row_size=8, rows_per_call=3)
+  out = labeller([ma, _enlarged(mb)], [acts_a, acts_b])
+  assert labeller.calls == 2  # ceil(20/8) + ceil(13/8) = 5 rows -> 2 calls of 3 rows
+  assert len(labeller.programs) == 1
+  for r, o, n in zip(ref, out, (20, 13)):
+    for k in ("success", "valid", "in_collision", "held"):
+      assert o[k].shape == (n,)
+      np.testing.assert_array_equal(o[k], r[k], err_msg=k)
+    np.testing.assert_allclose(o["object_rise"], r["object_rise"], atol=1e-4)
+  assert any(r["success"].any() for r in ref)  # the check is not vacuous
+
+
+def test_multi_scene_labeller_checks_its_input(scenes):
+  (_, ma, acts_a), _ = scenes
+  labeller = MultiSceneLabeller(row_size=8, rows_per_call=3)
+  with pytest.raises(ValueError, match="trials but"):
+    labeller([ma], [acts_a, acts_a])
+  with pytest.raises(ValueError, match=r"\(N, 6\)"):
+    labeller([ma], [acts_a[:, :5]])
+  with pytest.raises(ValueError, match="row_size"):
+    MultiSceneLabeller(row_size=0)
+  empty = labeller([ma], [np.zeros((0, 6), np.float32)])
+  assert empty[0]["success"].shape == (0,)
+  assert group_by_structure([ma, ma]) == [[0, 1]]
+
+
+def test_scene_executor_runs_interleaved_scenes_in_one_batch(scenes):
+  """Planning's executor on MJX: rows of two scenes in any order, same labels as per scene."""
+  from dggn_jax.sim.executor import SceneExecutor
+  from dggn_jax.sim.primitives import box_asset as box
+  (_, ma, acts_a), (_, mb, acts_b) = scenes
+  ref_a, ref_b = BatchLabeller(ma, BATCH)(acts_a)["success"], BatchLabeller(mb, BATCH)(acts_b)["success"]
+  ex = SceneExecutor([("a", box(size=(0.05, 0.08, 0.12)), POSE),
+                      ("b", box(size=(0.04, 0.06, 0.10), name="box2"), POSE)], SETTINGS,
+                     backend="mjx", batch_size=24, row_size=8)  # the program of the test above
+  order = np.random.default_rng(3).permutation(33)
+  scene = np.r_[np.zeros(20, int), np.ones(13, int)][order]
+  actions = np.concatenate([acts_a, acts_b])[order]
+  np.testing.assert_array_equal(ex(scene, actions), np.r_[ref_a, ref_b][order])
