@@ -35,6 +35,8 @@ def main() -> int:
   ap.add_argument("--num-seeds", type=int, default=10)
   ap.add_argument("--per-seed", type=int, default=100)
   ap.add_argument("--batch", type=int, default=8192, help="grasps per device call")
+  ap.add_argument("--piece-bins", type=int, nargs="*", default=[13, 19, 25, 33],
+                  help="TrialSettings.piece_bins (the paper recipe's); give none to turn off")
   ap.add_argument("--out", default=None, help="JSON path (default: print only)")
   args = ap.parse_args()
 
@@ -65,7 +67,8 @@ def main() -> int:
   signal.signal(signal.SIGTERM, _interrupt)
   finished = True
   try:
-    label_scenes(triples, tmp / "labels", LABEL_SETTINGS, 0, job=job, progress=True, stats=stats)
+    settings = LABEL_SETTINGS.replace(piece_bins=tuple(args.piece_bins))
+  label_scenes(triples, tmp / "labels", settings, 0, job=job, progress=True, stats=stats)
   except KeyboardInterrupt:
     finished = False
   total_s = time.perf_counter() - t
@@ -77,7 +80,7 @@ def main() -> int:
   first_grasps = sum(min(g["grasps"], args.batch) for g in groups if g["new_program"])
   result = {
       "benchmark": "labelling job (multi-scene MJX)", "set": args.set, "scenes": len(triples), "finished": finished,
-      "job": job.to_dict(), "devices": [str(d) for d in jax.devices()],
+      "job": job.to_dict(), "piece_bins": list(args.piece_bins), "devices": [str(d) for d in jax.devices()],
       "device_kind": jax.devices()[0].device_kind, "jax": jax.__version__,
       "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
       "generate_s": round(gen_s, 2), "prepare_s": stats.get("prepare_s"),

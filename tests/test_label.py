@@ -177,3 +177,40 @@ def test_shard_option_splits_scenes_between_workers():
   parts = [select_shard(ids, (i, 3)) for i in range(3)]
   assert sorted(sum(parts, [])) == sorted(ids)  # the N workers cover every scene exactly once
   assert all(len(p) in (3, 4) for p in parts) and select_shard(ids, None) == ids
+
+
+def test_balanced_rounds_draw_until_each_seed_is_filled_or_hopeless():
+  """Three seeds whose perturbations succeed 50 %, ~12 % and ~0.5 % of the time (a fake trial:
+  success iff the x noise is below a per-seed threshold). Round after round, the first is filled
+  at once, the second after more rounds, the third is given up before the cap."""
+  from scipy.stats import norm
+  from dggn_jax.sim.gripper import GripperSpec
+  from dggn_jax.sim.label import _Prepared, _finish, _simulate
+  from dggn_jax.sim.seeds import perturb
+  job = LabelJob(num_seeds=3, per_seed=20, balanced=True, oversample=10, oversample_round=2,
+                 pos_std=0.01, rot_std=0.0)
+  seeds = np.zeros((3, 6), np.float32)
+  seeds[:, 0] = [0.0, 1.0, 2.0]  # seed s sits at x = s
+  thresholds = np.array([0.0, norm.ppf(0.12), norm.ppf(0.005)]) * job.pos_std
+  fake = lambda a: {"success": (a[:, 0] - np.round(a[:, 0])) < thresholds[np.round(a[:, 0]).astype(int)],
+                    "valid": np.ones(len(a), bool), "in_collision": np.zeros(len(a), bool)}
+  rng = np.random.default_rng(0)
+  acts, idx = perturb(seeds, job.per_seed * job.oversample_round, rng, pos_std=job.pos_std, rot_std=0.0)
+  p = _Prepared("s", {}, ObjectPose((0, 0, 0), (1, 0, 0, 0)), ObjectPose((0, 0, 0), (1, 0, 0, 0)), 0, rng,
+                seeds, acts.astype(np.float32), idx.astype(np.int32))
+  calls = []
+  res = _simulate([p], job, lambda k, a: calls.append(len(a[0])) or [fake(x) for x in a])[0]
+  np.testing.assert_array_equal(res["success"], fake(p.actions)["success"])  # rows stay aligned
+  drawn = np.bincount(p.seed_index, minlength=3)
+  cap = job.per_seed * job.oversample
+  assert drawn[0] == job.per_seed * job.oversample_round  # filled by the first round
+  assert job.per_seed * job.oversample_round < drawn[1] <= cap
+  assert drawn[2] < cap  # hopeless: given up early
+  assert len(calls) >= 2
+  arrays, meta = _finish(p, res, SETTINGS, GripperSpec(), job, 0)
+  assert meta["dropped_seeds"] == [2] and meta["counts"]["drawn"] == drawn.sum()
+  for s in (0, 1):
+    lab = arrays["label"][arrays["seed_index"] == s]
+    assert len(lab) == job.per_seed and lab.sum() == job.per_seed // 2
+  with pytest.raises(ValueError, match="oversample_round"):
+    LabelJob(oversample=2, oversample_round=3)

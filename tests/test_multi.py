@@ -104,3 +104,25 @@ def test_scene_executor_runs_interleaved_scenes_in_one_batch(scenes):
   scene = np.r_[np.zeros(20, int), np.ones(13, int)][order]
   actions = np.concatenate([acts_a, acts_b])[order]
   np.testing.assert_array_equal(ex(scene, actions), np.r_[ref_a, ref_b][order])
+
+
+def test_filler_pieces_make_one_structure_and_change_no_label(scenes):
+  """piece_bins: 7- and 9-piece bowls padded to 12 pieces share a structure; a filler changes
+  neither C MuJoCo's labels nor MJX's (box with one filler, rows of the multi-scene program)."""
+  from dggn_jax.sim.primitives import bowl_asset
+  from dggn_jax.sim.reference import reference_trials
+  binned = SETTINGS.replace(piece_bins=(2, 12))
+  bowls = [make_mjx_trial(build_trial_model(bowl_asset(segments=n), POSE, settings=binned)) for n in (6, 8)]
+  assert len(hull_sizes(bowls[0])[0]) == len(hull_sizes(bowls[1])[0]) == 12
+  assert structure_key(bowls[0]) == structure_key(bowls[1])
+  (tm, ma, acts), _ = scenes
+  tm_f = build_trial_model(box_asset(size=(0.05, 0.08, 0.12)), POSE, settings=binned)
+  assert tm_f.mj_model.ngeom == tm.mj_model.ngeom + 1
+  np.testing.assert_allclose(tm_f.settled_pose.pos, tm.settled_pose.pos, atol=1e-9)
+  ref, ref_f = reference_trials(tm, acts), reference_trials(tm_f, acts)
+  for k in ("success", "valid", "in_collision"):
+    np.testing.assert_array_equal(ref_f[k], ref[k], err_msg=k)
+  out = MultiSceneLabeller(row_size=8, rows_per_call=3)([make_mjx_trial(tm_f)], [acts])[0]
+  np.testing.assert_array_equal(out["success"], BatchLabeller(ma, BATCH)(acts)["success"])
+  with pytest.raises(ValueError, match="piece_bins"):
+    SETTINGS.replace(piece_bins=(12, 8))

@@ -281,8 +281,7 @@ class Pipeline:
     by_id = {t[0]: t for t in triples}
     job = self.recipe.label_job("eval_label")
     executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
-                             backend=job.backend, batch_size=_exec_batch(searches, used) * len(used),
-                             row_size=_exec_batch(searches, used), processes=job.processes)
+                             backend=job.backend, batch_size=job.batch_size, processes=job.processes)
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])
@@ -330,13 +329,6 @@ def _spread_views(angles: np.ndarray, n: int) -> list[int]:
 def _take_scenes(views, idx):
   return views.replace(rgb=views.rgb[idx], depth=views.depth[idx], mask=views.mask[idx],
                        view=views.view[idx], projection=views.projection[idx])
-
-
-def _exec_batch(searches, used) -> int:
-  """Grasps per MJX row (one scene's poses of one planning step): the most searches any scene has;
-  a call holds a row for every scene, so a step is one call per collision structure."""
-  counts = np.bincount(searches.scene)
-  return int(max(counts[used]))
 
 
 def run(recipe: Recipe, workdir, stages=STAGES, progress: bool = True) -> dict:

@@ -50,6 +50,7 @@ class LabelSection:
   seed: int = 0
   settings: str = "label"  # "label" (the fast preset) or "reference"
   job: dict = dataclasses.field(default_factory=dict)  # LabelJob fields
+  piece_bins: tuple[int, ...] = ()  # TrialSettings.piece_bins: MJX compile sharing across objects
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +111,8 @@ class Recipe:
     presets = {"label": LABEL_SETTINGS, "reference": REFERENCE_SETTINGS}
     if name not in presets:
       raise ValueError(f"[{which}] settings must be 'label' or 'reference', got {name!r}")
-    return presets[name]
+    bins = tuple(getattr(self, which).piece_bins)
+    return presets[name].replace(piece_bins=bins) if bins else presets[name]
 
 
 def _asdict(x):

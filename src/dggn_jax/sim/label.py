@@ -47,7 +47,8 @@ class LabelJob:
   num_seeds: int = 10
   per_seed: int = 100  # perturbations per seed (paper: 100)
   balanced: bool = False  # per seed, per_seed grasps half of which succeed
-  oversample: int = 10  # balanced: perturbations drawn per kept grasp before selecting
+  oversample: int = 10  # balanced: at most this many perturbations drawn per kept grasp
+  oversample_round: int = 2  # balanced: drawn per kept grasp in each round (see _more_draws)
   batch_size: int = 1024  # grasps per device call (a multiple of the device count)
   # "mjx": batched MJX on all local devices (GPU). "mujoco": the same trial in C MuJoCo on
   # ``processes`` CPU processes (default all cores) - on a CPU-only machine this is far faster
@@ -63,11 +64,14 @@ class LabelJob:
       raise ValueError(f"perturbation stds must be >= 0, got {self.pos_std}, {self.rot_std}")
     if self.backend not in ("mjx", "mujoco"):
       raise ValueError(f"LabelJob.backend must be 'mjx' or 'mujoco', got {self.backend!r}")
-    for name in ("num_seeds", "per_seed", "oversample", "batch_size"):
+    for name in ("num_seeds", "per_seed", "oversample", "oversample_round", "batch_size"):
       if int(getattr(self, name)) < 1:
         raise ValueError(f"LabelJob.{name} must be >= 1, got {getattr(self, name)}")
     if self.balanced and self.per_seed % 2:
       raise ValueError(f"balanced sets need an even per_seed, got {self.per_seed}")
+    if self.oversample_round > self.oversample:
+      raise ValueError(f"LabelJob.oversample_round ({self.oversample_round}) must be <= oversample "
+                       f"({self.oversample})")
 
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
@@ -150,7 +154,7 @@ def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gr
   rng = np.random.default_rng(sseed)
   tm = build_trial_model(asset, pose, gripper, settings)
   seeds = antipodal_seeds(tm, asset, job.num_seeds, rng)
-  draws = job.per_seed * (job.oversample if job.balanced else 1)
+  draws = job.per_seed * (job.oversample_round if job.balanced else 1)
   if len(seeds):
     actions, seed_index = perturb(seeds, draws, rng, pos_std=job.pos_std, rot_std=job.rot_std)
   else:
@@ -169,6 +173,7 @@ def _finish(p: _Prepared, res: dict, settings: TrialSettings, gripper: GripperSp
             seed: int) -> tuple[dict, dict]:
   """Shard arrays and metadata from a prepared scene and its trial results."""
   actions, seed_index = p.actions, p.seed_index
+  drawn = len(actions)
   dropped = np.zeros(0, np.int64)
   if job.balanced and len(actions):
     keep, dropped = balanced_selection(res["success"], res["valid"], seed_index, job.per_seed, p.rng)
@@ -188,11 +193,64 @@ def _finish(p: _Prepared, res: dict, settings: TrialSettings, gripper: GripperSp
       "counts": {"grasps": n, "successes": int(arrays["label"].sum()),
                  "invalid": int((~arrays["valid"]).sum()),
                  "in_collision": int(arrays["in_collision"].sum()), "seeds_found": len(p.seeds),
+                 "drawn": drawn,
                  "seeds_wanted": job.num_seeds}}
   return arrays, meta
 
 
 _NO_RESULTS = {"success": np.zeros(0, bool), "valid": np.zeros(0, bool), "in_collision": np.zeros(0, bool)}
+
+
+def _more_draws(p: _Prepared, res: dict, job: LabelJob) -> tuple[np.ndarray, np.ndarray]:
+  """Balanced sets, the next round for one scene: (actions, seed_index) of its seeds still short.
+
+  A seed needs ``per_seed / 2`` valid successes and as many failures. Each round gives every seed
+  still short ``per_seed * oversample_round`` more draws, until it has enough, has had
+  ``per_seed * oversample`` draws, or cannot get there: when its successes (or failures) so far,
+  scaled to the full ``per_seed * oversample`` draws, stay below what it needs, it is given up
+  (``balanced_selection`` then drops it). Seeds whose grasps succeed often stop after one round,
+  so the job draws a fraction of the fixed ``oversample`` it drew before (the same sets' quality:
+  every kept seed still has its 50/50 split drawn from at least ``per_seed * oversample_round``).
+  """
+  half, cap = job.per_seed // 2, job.per_seed * job.oversample
+  step = job.per_seed * job.oversample_round
+  success, valid = np.asarray(res["success"], bool), np.asarray(res["valid"], bool)
+  actions, index = [], []
+  for s in range(len(p.seeds)):
+    mine = p.seed_index == s
+    drawn = int(mine.sum())
+    pos = int((mine & valid & success).sum())
+    neg = int((mine & valid & ~success).sum())
+    if (pos >= half and neg >= half) or drawn >= cap or drawn == 0:
+      continue
+    if min(pos, neg) * cap < half * drawn:  # even at the full budget it would stay short
+      continue
+    a, _ = perturb(p.seeds[s:s + 1], min(step, cap - drawn), p.rng, pos_std=job.pos_std,
+                   rot_std=job.rot_std)
+    actions.append(a.astype(np.float32))
+    index.append(np.full(len(a), s, np.int32))
+  if not actions:
+    return np.zeros((0, 6), np.float32), np.zeros(0, np.int32)
+  return np.concatenate(actions), np.concatenate(index)
+
+
+def _simulate(prepared: list[_Prepared], job: LabelJob, simulate) -> list[dict]:
+  """Trial results of every prepared scene; balanced jobs draw further rounds (``_more_draws``),
+  appended to each scene's actions. ``simulate(indices, actions)`` -> results per index."""
+  todo = [k for k, p in enumerate(prepared) if len(p.actions)]
+  results = {k: dict(_NO_RESULTS) for k in range(len(prepared))}
+  results.update(zip(todo, simulate(todo, [prepared[k].actions for k in todo])))
+  while job.balanced:
+    more = {k: _more_draws(prepared[k], results[k], job) for k in todo}
+    more = {k: v for k, v in more.items() if len(v[0])}
+    if not more:
+      break
+    new = simulate(list(more), [a for a, _ in more.values()])
+    for (k, (a, si)), res in zip(more.items(), new):
+      p = prepared[k]
+      p.actions, p.seed_index = np.concatenate([p.actions, a]), np.concatenate([p.seed_index, si])
+      results[k] = {f: np.concatenate([np.asarray(results[k][f]), np.asarray(res[f])]) for f in _NO_RESULTS}
+  return [{f: np.asarray(results[k][f]) for f in _NO_RESULTS} for k in range(len(prepared))]
 
 
 def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
@@ -204,12 +262,11 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
   it; ``label_scenes`` passes 1 when it already runs one scene per worker process).
   """
   prep, tm = _prepare(scene, settings, seed, job, gripper, with_mjx=False)
-  if not len(prep.actions):
-    res = _NO_RESULTS
-  elif job.backend == "mujoco":
-    res = run_reference(tm, prep.actions, processes=processes or job.processes or None)
+  if job.backend == "mujoco":
+    run = lambda a: run_reference(tm, a, processes=processes or job.processes or None)
   else:
-    res = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)(prep.actions)
+    run = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)
+  res = _simulate([prep], job, lambda idx, acts: [run(a) for a in acts])[0]
   return _finish(prep, res, settings, gripper, job, seed)
 
 
@@ -255,11 +312,11 @@ def label_scenes(scenes: Sequence[Scene], out_dir, settings: TrialSettings = LAB
   start = time.perf_counter()
   for path, (arrays, meta) in _labelled(todo, settings, seed, job, gripper, devices, progress, stats):
     write_shard(path, arrays, meta)
-    done += draws
+    done += meta["counts"]["drawn"]
     succ += meta["counts"]["successes"]
     kept += meta["counts"]["grasps"]
     rate = done / max(time.perf_counter() - start, 1e-9)
-    bar.update(draws)
+    bar.update(meta["counts"]["drawn"])
     bar.set_postfix(grasps_per_s=f"{rate:.0f}", success=f"{succ / max(kept, 1):.3f}")
   bar.close()
   return paths
@@ -307,9 +364,9 @@ def _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, 
   if stats is not None:
     stats.update(prepare_s=round(time.perf_counter() - t0, 2), groups=labeller.log)
   for group in group_by_structure(trials):
-    results = labeller([trials[i] for i in group], [prepared[i].actions for i in group])
+    results = _simulate([prepared[i] for i in group], job,
+                        lambda idx, acts: labeller([trials[group[k]] for k in idx], acts))
     for i, res in zip(group, results):
-      res = res if len(prepared[i].actions) else _NO_RESULTS
       yield todo[i][1], _finish(prepared[i], res, settings, gripper, job, seed)
 
 

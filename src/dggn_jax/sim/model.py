@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from dggn_jax.objects.asset import ObjectAsset
-from dggn_jax.scene import ObjectPose, scene_spec
+from dggn_jax.scene import COLLISION_GROUP, ObjectPose, scene_spec
 from dggn_jax.sim.gripper import (FINGER_BODIES, FINGER_GEOMS, GRIPPER_BIT, GRIPPER_BODY, OBJECT_BIT,
                                   PALM_GEOM, TABLE_BIT, GripperSpec, add_gripper)
 from dggn_jax.sim.settings import TrialSettings
@@ -54,6 +54,38 @@ def _collision_bits(spec: mujoco.MjSpec) -> None:
       geom.contype, geom.conaffinity = OBJECT_BIT, TABLE_BIT | GRIPPER_BIT
 
 
+FILLER_SIZE = 5e-4  # m: half-size of a filler piece's tetrahedron
+
+
+def filler_count(num_pieces: int, bins: tuple) -> int:
+  """How many filler pieces bring ``num_pieces`` to its bin (0 without bins or above the last)."""
+  return next((b - num_pieces for b in bins if b >= num_pieces), 0)
+
+
+def add_filler_pieces(spec: mujoco.MjSpec, asset: ObjectAsset, count: int) -> None:
+  """``count`` inert collision pieces on the object body, named like its pieces (same contact bits).
+
+  Each is a 1 mm tetrahedron with no mass at the centroid of the object's largest piece, i.e. deep
+  inside solid material: a finger or the table reaches it only through that piece, which stops
+  them first. They exist so that objects of different piece counts have trial models of one
+  structure (one MJX program); MJX still computes their pairs, which costs time per step.
+  """
+  if count <= 0:
+    return
+  from dggn_jax.scene import piece_volumes
+  body = next(b for b in spec.bodies if b.name == "object")
+  big = np.asarray(asset.pieces[int(np.argmax(piece_volumes(asset)))], np.float64)
+  centre = big.mean(axis=0)
+  tet = FILLER_SIZE * np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float64)
+  first = len(asset.pieces)
+  for i in range(first, first + count):
+    name = f"object_piece{i}"
+    spec.add_mesh(name=name, uservert=(centre + tet).ravel().tolist())
+    body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, density=0.0,
+                  friction=[asset.friction, 0.005, 0.0001], group=COLLISION_GROUP,
+                  rgba=list(asset.rgba))
+
+
 def trial_spec(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec,
                settings: TrialSettings, *, palm_contacts: bool = True) -> mujoco.MjSpec:
   """MjSpec of the trial scene: ``scene_spec(visual=False)`` + gripper + contact caps.
@@ -61,6 +93,7 @@ def trial_spec(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec,
   ``palm_contacts=False`` gives the palm no contacts at all (contype = conaffinity = 0).
   """
   spec = scene_spec(asset, pose, collision=True, visual=False, timestep=settings.timestep)
+  add_filler_pieces(spec, asset, filler_count(len(asset.pieces), settings.piece_bins))
   _collision_bits(spec)
   add_gripper(spec, gripper, pos=PARK_POS)
   if not palm_contacts:

@@ -47,8 +47,16 @@ class TrialSettings:
   palm_contacts: bool = True
   max_contact_points: int = -1  # MJX contact cap (numeric max_contact_points); -1 = none
   max_geom_pairs: int = -1  # MJX broad-phase cap per collision function; -1 = none
+  # MJX compile sharing: an object with n collision pieces gets inert filler pieces up to the
+  # smallest bin >= n (see dggn_jax.sim.model.add_filler_pieces), so objects of different piece
+  # counts share one compiled trial. () = off. Physics are unchanged (fillers never touch).
+  piece_bins: tuple = ()
 
   def __post_init__(self):
+    bins = tuple(int(b) for b in self.piece_bins)
+    if any(b < 1 for b in bins) or list(bins) != sorted(set(bins)):
+      raise ValueError(f"TrialSettings.piece_bins must be increasing positive ints, got {self.piece_bins}")
+    object.__setattr__(self, "piece_bins", bins)
     if not (math.isfinite(self.timestep) and 0 < self.timestep <= 0.01):
       raise ValueError(f"TrialSettings.timestep must be in (0, 0.01] s, got {self.timestep}")
     if self.solver not in _SOLVERS:
@@ -107,7 +115,9 @@ class TrialSettings:
     return dataclasses.replace(self, **changes)
 
   def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
+    d = dataclasses.asdict(self)
+    d["piece_bins"] = list(self.piece_bins)  # as JSON stores it (shard metadata compares equal)
+    return d
 
   @classmethod
   def from_dict(cls, d: dict) -> "TrialSettings":
