@@ -57,7 +57,7 @@ class Pipeline:
   def _check_recipe(self) -> None:
     """A workdir belongs to one recipe's data sections; later sections may change (retraining)."""
     path = self.workdir / "recipe.json"
-    mine = self.recipe.to_dict()
+    mine = json.loads(json.dumps(self.recipe.to_dict()))  # tuples as the stored JSON has them
     if path.exists():
       old = read_json(path)
       for k in ("objects", "render", "label", "eval_label"):

@@ -97,8 +97,11 @@ def run(args) -> int:
   from dggn_jax.sim.label import LabelJob, label_scenes
   from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
   settings = {"label": LABEL_SETTINGS, "reference": REFERENCE_SETTINGS}[args.settings]
+  if args.piece_bins:
+    settings = settings.replace(piece_bins=tuple(args.piece_bins))
   job = LabelJob(num_seeds=args.num_seeds, per_seed=args.per_seed, balanced=args.balanced,
-                 oversample=args.oversample, batch_size=args.batch_size, backend=args.backend,
+                 oversample=args.oversample, oversample_round=min(args.oversample_round, args.oversample),
+                 batch_size=args.batch_size, backend=args.backend,
                  pos_std=args.pos_std, rot_std=math.radians(args.rot_std_deg),
                  processes=args.processes)
   out = args.out or (default_out(args.workdir, args.balanced) if args.workdir else None)
@@ -129,12 +132,20 @@ def register(subparsers) -> None:
                  help="position perturbation std in metres (paper appendix: 0.05)")
   p.add_argument("--rot-std-deg", type=float, default=20.0,
                  help="orientation perturbation std in Euler degrees (paper appendix: 20)")
-  p.add_argument("--oversample", type=int, default=10, help="balanced: draws per kept grasp")
+  p.add_argument("--oversample", type=int, default=10,
+                 help="balanced: at most this many draws per kept grasp")
+  p.add_argument("--oversample-round", type=int, default=2,
+                 help="balanced: draws per kept grasp per round; seeds still short get another round")
+  p.add_argument("--piece-bins", type=int, nargs="+", metavar="N",
+                 help="MJX: pad every object with inert pieces to the next of these piece counts, so "
+                 "objects share compiled trials (the paper recipe: 13 19 25 33)")
   p.add_argument("--batch-size", type=int, default=1024)
   p.add_argument("--settings", choices=("label", "reference"), default="label")
   p.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx",
                  help="mjx: batched on the accelerator; mujoco: the same trial in C MuJoCo on CPU "
                  "processes (faster on a CPU-only machine)")
-  p.add_argument("--processes", type=int, default=0, help="--backend mujoco: processes (0 = all cores)")
+  p.add_argument("--processes", type=int, default=0,
+                 help="CPU processes (0 = all cores): the trials with --backend mujoco, the seed "
+                 "sampling with --backend mjx")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
   p.set_defaults(func=run)
