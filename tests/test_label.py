@@ -1,5 +1,6 @@
 """The labelling job: shard schema, determinism, resume, atomic writes, and 1 vs 4 devices."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -214,3 +215,19 @@ def test_balanced_rounds_draw_until_each_seed_is_filled_or_hopeless():
     assert len(lab) == job.per_seed and lab.sum() == job.per_seed // 2
   with pytest.raises(ValueError, match="oversample_round"):
     LabelJob(oversample=2, oversample_round=3)
+
+
+def test_mjx_job_prepares_many_scenes_on_a_process_pool_with_the_same_labels(tmp_path):
+  """>= POOL_MIN_SCENES scenes: seeds are sampled in spawned CPU workers and the prepared trials
+  travel back pickled; the shards equal those of in-process preparation, byte for byte."""
+  from dggn_jax.sim.label import POOL_MIN_SCENES
+  scenes = [(f"s{i}", box_asset(size=(0.04 + 0.002 * i, 0.07, 0.10), name=f"b{i}"),
+             ObjectPose((0.01 * i, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))) for i in range(POOL_MIN_SCENES)]
+  job = dataclasses.replace(JOB, num_seeds=1, processes=2)
+  pooled = label_scenes(scenes, tmp_path / "pool", SETTINGS, seed=7, job=job, progress=False)
+  serial = label_scenes(scenes, tmp_path / "one", SETTINGS, seed=7,
+                        job=dataclasses.replace(job, processes=1), progress=False)
+  for a, b in zip(pooled, serial):
+    x, y = read_shard(a)[0], read_shard(b)[0]
+    for k in ("action", "label", "valid", "in_collision", "seed_index", "seeds"):
+      np.testing.assert_array_equal(x[k], y[k], err_msg=k)
