@@ -61,14 +61,14 @@ def main() -> int:
     scenes = [s for s in scenes if s.object_name in keep]
   triples = [(s.scene_id, objset.asset(s.object_name), s.pose) for s in scenes]
   job = LabelJob(num_seeds=args.num_seeds, per_seed=args.per_seed, backend="mjx", batch_size=args.batch)
+  settings = LABEL_SETTINGS.replace(piece_bins=tuple(args.piece_bins))
   stats: dict = {}
   t = time.perf_counter()
   # A run cut short by ``timeout`` (SIGTERM) still reports the groups it finished.
   signal.signal(signal.SIGTERM, _interrupt)
   finished = True
   try:
-    settings = LABEL_SETTINGS.replace(piece_bins=tuple(args.piece_bins))
-  label_scenes(triples, tmp / "labels", settings, 0, job=job, progress=True, stats=stats)
+    label_scenes(triples, tmp / "labels", settings, 0, job=job, progress=True, stats=stats)
   except KeyboardInterrupt:
     finished = False
   total_s = time.perf_counter() - t
@@ -87,13 +87,15 @@ def main() -> int:
       "programs": sum(1 for g in groups if g["new_program"]), "groups": groups,
       "grasps": grasps, "label_s": round(label_s, 2), "total_s": round(total_s, 2),
       "grasps_per_s_with_compile": round(grasps / max(label_s, 1e-9), 1),
-      "grasps_per_s_steady": round((grasps - first_grasps) / max(steady_s, 1e-9), 1),
+      # None when every call was a compiling first call (nothing steady to time).
+      "grasps_per_s_steady": (round((grasps - first_grasps) / steady_s, 1)
+                              if grasps > first_grasps and steady_s > 0 else None),
       "compile_s_estimate": round(sum(g["first_call_s"] for g in groups if g["new_program"]), 2),
   }
   print(json.dumps({k: v for k, v in result.items() if k != "groups"}, indent=1))
   if args.out:
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
+    from dggn_jax.io import atomic_write_json
+    atomic_write_json(args.out, result)
   return 0
 
 
