@@ -17,7 +17,6 @@ import argparse
 import json
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -81,8 +80,8 @@ def main() -> int:
   out["labels_equal"] = bool(np.array_equal(same, ref))
   print(json.dumps(out, indent=1))
   if args.out:
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    from dggn_jax.io import atomic_write_json
+    atomic_write_json(args.out, out)
   return 0
 
 

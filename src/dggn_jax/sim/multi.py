@@ -148,13 +148,8 @@ class MultiSceneLabeller:
     self.programs: set = set()  # structure keys seen (one compiled program each)
     self.log: list[dict] = []  # per group: scenes, grasps, calls, seconds, first call's seconds
 
-  def __call__(self, trials: Sequence[MjxTrial], actions: Sequence[np.ndarray],
-               on_group_done=None) -> list[dict[str, np.ndarray]]:
-    """Per scene, the trial results of its actions (N_i, 6) as a dict of (N_i,) arrays.
-
-    ``on_group_done(indices, results)`` is called after each structure group, so a caller can
-    write the finished scenes before the next group starts (resumable jobs).
-    """
+  def __call__(self, trials: Sequence[MjxTrial], actions: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """Per scene, the trial results of its actions (N_i, 6) as a dict of (N_i,) arrays."""
     if len(trials) != len(actions):
       raise ValueError(f"{len(trials)} trials but {len(actions)} action arrays")
     acts = []
@@ -174,14 +169,13 @@ class MultiSceneLabeller:
       if todo:
         for i, res in zip(todo, self._group([trials[i] for i in todo], [acts[i] for i in todo])):
           results[i] = res
-      if on_group_done is not None:
-        on_group_done(group, [results[i] for i in group])
     return results
 
   def _group(self, trials: list[MjxTrial], acts: list[np.ndarray]) -> list[dict]:
     t0 = time.perf_counter()
-    new_program = structure_key(trials[0]) not in self.programs
-    self.programs.add(structure_key(trials[0]))
+    key = structure_key(trials[0])
+    new_program = key not in self.programs
+    self.programs.add(key)
     padded = pad_hulls(trials)
     stacked = jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *padded),
                              self._replicated)
