@@ -103,3 +103,18 @@ def test_balanced_outcome_batches_draw_both_classes_equally():
   one_class = g.replace(label=jnp.zeros(n))
   out = steps.sample_outcome_batch(jax.random.PRNGKey(1), data.views, one_class, views, 64, True)
   assert out["label"].shape == (64,) and float(out["label"].sum()) == 0
+
+
+def test_time_budget_stops_checkpointed_and_resumes_to_the_same_state(tmp_path):
+  data = train_worker.data()
+  cfg = train_worker.config(3)
+  full = train_stage(train_worker.TINY, cfg, data, tmp_path / "full", progress=False)
+  tight = TrainConfig(**dict(cfg.to_dict(), time_budget_s=1e-6))  # past the budget after step 1
+  first = train_stage(train_worker.TINY, tight, data, tmp_path / "cut", progress=False)
+  assert first["out_of_time"] and first["step"] == 1 and "loss" in first
+  again = train_stage(train_worker.TINY, cfg, data, tmp_path / "cut", progress=False)
+  assert not again["out_of_time"] and again["step"] == 3
+  for a, b in zip(_leaves(again["params"]), _leaves(full["params"])):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  with pytest.raises(ValueError, match="time_budget_s must be positive"):
+    TrainConfig(time_budget_s=0)

@@ -50,7 +50,8 @@ def main(args) -> int:
   overrides = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,
                                  "learning_rate": args.lr, "seed": args.seed,
                                  "eval_every": args.eval_every,
-                                 "checkpoint_every": args.checkpoint_every}.items() if v is not None}
+                                 "checkpoint_every": args.checkpoint_every,
+                                 "time_budget_s": args.time_budget}.items() if v is not None}
   cfg = TrainConfig(stage=args.stage, freeze_shape=not args.joint, **overrides)
   model_cfg = ModelConfig(use_geometry=args.model == "dggn", image_size=args.image_size,
                           projector_impl=args.projector_impl, dtype=args.dtype,
@@ -88,6 +89,8 @@ def register(subparsers) -> None:
   p.add_argument("--seed", type=int)
   p.add_argument("--eval-every", type=int)
   p.add_argument("--checkpoint-every", type=int)
+  p.add_argument("--time-budget", type=float, metavar="SECONDS",
+                 help="stop this call after SECONDS (compile included), checkpointed; a later call resumes")
   p.add_argument("--joint", action="store_true", help="stage 2: fine-tune the shape network too")
   p.add_argument("--image-size", type=int, default=128, help="render size the model expects")
   p.add_argument("--projector-impl", choices=("xla", "pallas"), default="xla")

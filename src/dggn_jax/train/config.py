@@ -31,6 +31,10 @@ class TrainConfig:
   log_every: int = 20
   seed: int = 0
   grad_clip: float = 10.0
+  # Wall-clock cap (seconds) on one call of the stage, compile included: the run stops
+  # at the first step past it, validates and checkpoints there, and a later call resumes towards
+  # `steps`. None: no cap. For fitting a recipe into a fixed time (a 10-minute GPU run).
+  time_budget_s: float | None = None
 
   def __post_init__(self):
     if self.stage not in ("shape", "outcome"):
@@ -40,6 +44,8 @@ class TrainConfig:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.optimizer not in ("adam", "sgd"):
       raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
+    if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
+      raise ValueError(f"time_budget_s must be positive (or absent for no cap), got {self.time_budget_s}")
     if not self.learning_rate > 0:
       raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
 

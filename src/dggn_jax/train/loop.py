@@ -69,7 +69,7 @@ def _sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
 
 
 # Keys that may change between a run and its resumption (a longer schedule, other logging).
-SCHEDULE_KEYS = ("steps", "eval_every", "checkpoint_every", "log_every")
+SCHEDULE_KEYS = ("steps", "eval_every", "checkpoint_every", "log_every", "time_budget_s")
 
 
 def _identity(cfg: TrainConfig) -> dict:
@@ -133,11 +133,15 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.stage}", disable=not progress,
              dynamic_ncols=True)
   t_last, n_last = time.perf_counter(), start
+  deadline = None if cfg.time_budget_s is None else time.perf_counter() + float(cfg.time_budget_s)
+  out_of_time = False
   try:
     step = start
     while step < end:
       new_state, metrics = step_fn(state, key, views_data)
       step += 1
+      if deadline is not None and step < end and time.perf_counter() > deadline:
+        out_of_time, end = True, step
       saving = step % cfg.checkpoint_every == 0 or step == end
       if step % cfg.log_every == 0 or saving:  # never checkpoint an unchecked state
         m = _to_host(metrics)
@@ -154,7 +158,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
         bar.set_postfix(loss=f"{m['loss']:.4f}", refresh=False)
       state = new_state
       bar.update(1)
-      if step % cfg.eval_every == 0 or step == cfg.steps:
+      if step % cfg.eval_every == 0 or step == cfg.steps or out_of_time and step == end:
         last_val = _validate(evaluate, state.params, val_batches)
         log.write(json.dumps(dict(last_val, step=step, split="val")) + "\n")
         log.flush()
@@ -166,4 +170,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
     ckpt.close()
   if not last_val:
     last_val = _validate(evaluate, state.params, val_batches)
-  return dict(last_val, step=int(state.step), params=state.params)
+  if out_of_time:
+    print(f"train {cfg.stage}: time budget of {cfg.time_budget_s:g} s reached at step {int(state.step)} "
+          f"of {cfg.steps}; a later call resumes from there", flush=True)
+  return dict(last_val, step=int(state.step), params=state.params, out_of_time=out_of_time)
