@@ -9,7 +9,8 @@ from dggn_jax.scene import ObjectPose
 from dggn_jax.sim.label import BatchLabeller
 from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.multi import (MultiSceneLabeller, _hulls, _pad_hull, _with_hulls, group_by_structure,
-                                hull_sizes, pad_hulls, structure_key)
+                                PAD_QUANTUM, hull_sizes, pad_hulls, pad_targets,
+                                structure_key)
 from dggn_jax.sim.primitives import box_asset, cylinder_asset
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.trial import make_mjx_trial
@@ -51,7 +52,13 @@ def test_objects_with_different_meshes_share_a_structure_and_padding_reaches_the
   big = _enlarged(mb)
   assert structure_key(big) == structure_key(ma)  # hull sizes are not part of the key
   padded = pad_hulls([ma, big])
-  assert hull_sizes(padded[0]) == hull_sizes(padded[1]) == hull_sizes(big)
+  assert hull_sizes(padded[0]) == hull_sizes(padded[1]) == pad_targets([ma, big])
+  for got, need in zip(hull_sizes(padded[0])[0], hull_sizes(big)[0]):  # the largest, rounded up
+    if need is not None:
+      assert all(g >= n and g - n < PAD_QUANTUM for g, n in zip(got, need))
+      assert got[0] % PAD_QUANTUM == got[1] % PAD_QUANTUM == got[3] % PAD_QUANTUM == 0
+  floor = pad_targets([big], pad_targets([ma, big]))
+  assert floor == pad_targets([ma, big]) and pad_targets([ma], floor) == floor  # sticky
   cyl = make_mjx_trial(build_trial_model(cylinder_asset(), POSE, settings=SETTINGS))
   assert structure_key(cyl) == structure_key(ma)  # one convex piece each
   with pytest.raises(ValueError, match="structure_key"):
@@ -75,6 +82,12 @@ def test_multi_scene_labels_equal_per_scene_labels_with_padded_hulls(scenes):
       np.testing.assert_array_equal(o[k], r[k], err_msg=k)
     np.testing.assert_allclose(o["object_rise"], r["object_rise"], atol=1e-4)
   assert any(r["success"].any() for r in ref)  # the check is not vacuous
+  # A later group of the same structure with smaller hulls (a later stage's labeller: the test
+  # scenes after the training scenes) is padded as the first was and reuses its program.
+  later = MultiSceneLabeller(row_size=8, rows_per_call=3)
+  again = later([mb], [acts_b])
+  assert later.log[0]["new_program"] is False
+  np.testing.assert_array_equal(again[0]["success"], ref[1]["success"])
 
 
 def test_multi_scene_labeller_checks_its_input(scenes):

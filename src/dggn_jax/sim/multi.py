@@ -12,7 +12,8 @@ Here trials of many scenes share one call and one program:
   key holds only what the dynamics use).
 * ``structure_key`` groups scenes whose trial models have the same pytree structure and leaf
   shapes, apart from the sizes of their convex hulls (face, edge and vertex counts per piece).
-* ``pad_hulls`` brings a group's hulls to common sizes by repeating a hull's last vertex, face
+* ``pad_hulls`` brings a group's hulls to common sizes (``pad_targets``: the largest, rounded up,
+  and sticky across the groups of a process) by repeating a hull's last vertex, face
   (with its normal) and edge at the end; face polygons are widened the way MJX does it itself
   (repeating their last corner). Every collision routine takes arg-max / max / min over these
   rows, and a repeated row ties with its original and comes later, so the result is unchanged
@@ -87,22 +88,50 @@ def _pad_hull(c, nvert: int, nface: int, width: int, nedge: int):
                    edge_face_normal=_pad_rows(c.edge_face_normal, nedge))
 
 
-def pad_hulls(trials: Sequence[MjxTrial]) -> list[MjxTrial]:
-  """The trials (one ``structure_key``) with every hull padded to the group's largest sizes."""
+# Hull sizes are rounded up to a multiple of this, and every group of a structure key in a process
+# is padded to at least the sizes an earlier group of that key was padded to (``_PADDED``): the
+# test scenes' groups (eval_label), the planning executor's and the training scenes' then share
+# their compiled programs instead of each compiling its own (a program costs tens of seconds).
+PAD_QUANTUM = 8
+_PADDED: dict = {}  # structure key -> hull sizes its groups were last padded to, in this process
+_RUN: set = set()  # (structure key, hull sizes, row size, rows per call, devices) run in this process
+
+
+def _round_up(n: int, q: int = PAD_QUANTUM) -> int:
+  return -(-int(n) // q) * q
+
+
+def pad_targets(trials: Sequence[MjxTrial], floor: tuple | None = None) -> tuple:
+  """Per model, per mesh: the (vertices, faces, face width, edges) to pad to: the group's largest,
+  counts rounded up to ``PAD_QUANTUM``, and no smaller than ``floor`` (an earlier group's)."""
+  sizes = [hull_sizes(t) for t in trials]
+  out = []
+  for mi, model_sizes in enumerate(sizes[0]):
+    row = []
+    for hi, first in enumerate(model_sizes):
+      if first is None:
+        row.append(None)
+        continue
+      v, f, w, e = np.max([s[mi][hi] for s in sizes], axis=0)
+      target = (_round_up(v), _round_up(f), int(w), _round_up(e))
+      if floor is not None:
+        target = tuple(max(a, b) for a, b in zip(target, floor[mi][hi]))
+      row.append(target)
+    out.append(tuple(row))
+  return tuple(out)
+
+
+def pad_hulls(trials: Sequence[MjxTrial], targets: tuple | None = None) -> list[MjxTrial]:
+  """The trials (one ``structure_key``) with every hull padded to ``targets`` (default
+  ``pad_targets(trials)``)."""
   if len({structure_key(t) for t in trials}) > 1:
     raise ValueError("pad_hulls needs trials of one structure_key")
-  sizes = [hull_sizes(t) for t in trials]
+  targets = pad_targets(trials) if targets is None else targets
   out = []
   for t in trials:
     models = []
     for mi, m in enumerate(_models(t)):
-      hulls = []
-      for hi, c in enumerate(_hulls(m)):
-        if c is None:
-          hulls.append(None)
-          continue
-        target = np.max([s[mi][hi] for s in sizes], axis=0)
-        hulls.append(_pad_hull(c, *(int(v) for v in target)))
+      hulls = [None if c is None else _pad_hull(c, *targets[mi][hi]) for hi, c in enumerate(_hulls(m))]
       models.append(_with_hulls(m, hulls))
     out.append(_replace_models(t, models))
   return out
@@ -145,7 +174,7 @@ class MultiSceneLabeller:
     self.row_size, self.rows_per_call = int(row_size), int(rows_per_call)
     self._fn, self._replicated, self._grasps = _rows_fn(self.devices)
     self.calls = 0
-    self.programs: set = set()  # structure keys seen (one compiled program each)
+    self.programs: set = set()  # (structure key, hull sizes) run: one compiled program each
     self.log: list[dict] = []  # per group: scenes, grasps, calls, seconds, first call's seconds
 
   def __call__(self, trials: Sequence[MjxTrial], actions: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
@@ -174,9 +203,13 @@ class MultiSceneLabeller:
   def _group(self, trials: list[MjxTrial], acts: list[np.ndarray]) -> list[dict]:
     t0 = time.perf_counter()
     key = structure_key(trials[0])
-    new_program = key not in self.programs
-    self.programs.add(key)
-    padded = pad_hulls(trials)
+    targets = pad_targets(trials, _PADDED.get(key))
+    _PADDED[key] = targets
+    shapes = (key, targets, self.row_size, self.rows_per_call, self.devices)
+    new_program = shapes not in _RUN  # the jit compiles once per input shapes, process-wide
+    _RUN.add(shapes)
+    self.programs.add((key, targets))
+    padded = pad_hulls(trials, targets)
     stacked = jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *padded),
                              self._replicated)
     g = self.row_size

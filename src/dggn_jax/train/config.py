@@ -31,9 +31,9 @@ class TrainConfig:
   log_every: int = 20
   seed: int = 0
   grad_clip: float = 10.0
-  # Wall-clock cap (seconds) on one call of the stage, compile included: the run stops
-  # at the first step past it, validates and checkpoints there, and a later call resumes towards
-  # `steps`. None: no cap. For fitting a recipe into a fixed time (a 10-minute GPU run).
+  # Wall-clock cap (seconds) on one call of the stage, compile included: the run stops at the
+  # first logged step (every `log_every`) past it, validates and checkpoints there, and a later
+  # call resumes towards `steps`. None: no cap. For fitting a recipe into a fixed time.
   time_budget_s: float | None = None
 
   def __post_init__(self):

@@ -140,17 +140,17 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
     while step < end:
       new_state, metrics = step_fn(state, key, views_data)
       step += 1
-      if deadline is not None and step < end and time.perf_counter() > deadline:
-        out_of_time, end = True, step
       saving = step % cfg.checkpoint_every == 0 or step == end
       if step % cfg.log_every == 0 or saving:  # never checkpoint an unchecked state
-        m = _to_host(metrics)
+        m = _to_host(metrics)  # waits for the step: the clock below is the device's, not dispatch's
         if not all(math.isfinite(v) for v in m.values()):
           good = ckpt.latest_step()
           raise NonFiniteLoss(f"non-finite {', '.join(k for k, v in m.items() if not math.isfinite(v))} at "
                               f"step {step}; the last good checkpoint (step {good}) is kept in "
                               f"{ckpt.directory}. Lower the learning rate or check the data.")
         now = time.perf_counter()
+        if deadline is not None and step < end and now > deadline:  # checked at logged steps only
+          out_of_time, end, saving = True, step, True
         m.update(step=step, split="train", samples_per_s=(step - n_last) * cfg.batch_size / (now - t_last))
         t_last, n_last = now, step
         log.write(json.dumps(m) + "\n")
