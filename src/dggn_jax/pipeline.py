@@ -116,15 +116,17 @@ class Pipeline:
     scenes = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), splits)
     section = getattr(self.recipe, which)
     t0 = time.perf_counter()
+    stats: dict = {}
     paths = label_scenes(scenes, self.workdir / out, self.recipe.trial_settings(which), section.seed,
-                         job=self.recipe.label_job(which), progress=self.progress)
+                         job=self.recipe.label_job(which), progress=self.progress, stats=stats)
     from dggn_jax.data.shards import read_shard
     counts = [read_shard(p)[1]["counts"] for p in paths]
     n = sum(c["grasps"] for c in counts)
     return {"shards": len(paths), "grasps": n, "success_rate": sum(c["successes"] for c in counts) / max(n, 1),
             "in_collision_rate": sum(c["in_collision"] for c in counts) / max(n, 1),
             "seeds_found": sum(c["seeds_found"] for c in counts),
-            "seconds_this_run": round(time.perf_counter() - t0, 2)}
+            "seconds_this_run": round(time.perf_counter() - t0, 2),
+            **({"mjx": _mjx_summary(stats)} if stats.get("groups") else {})}
 
   def stage_label(self) -> dict:
     return self._label("label", ["train", "val"], "labels")
@@ -314,6 +316,18 @@ class Pipeline:
     from dggn_jax import report
     out = report.write_report(self)
     return {"report": str(out)}
+
+
+def _mjx_summary(stats: dict) -> dict:
+  """The MJX labeller's timings for a stage record: seed preparation, simulated grasps and calls,
+  compiled programs and what their first (compiling) calls took."""
+  groups = stats["groups"]
+  sim_s = sum(g["seconds"] for g in groups)
+  new = [g for g in groups if g["new_program"]]
+  return {"prepare_s": stats.get("prepare_s"), "simulated": sum(g["grasps"] for g in groups),
+          "calls": sum(g["calls"] for g in groups), "simulate_s": round(sim_s, 2),
+          "programs_compiled": len(new), "compiling_first_calls_s": round(sum(g["first_call_s"] for g in new), 2),
+          "grasps_per_s": round(sum(g["grasps"] for g in groups) / max(sim_s, 1e-9), 1)}
 
 
 def _all(table: dict) -> dict:

@@ -34,17 +34,11 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from dggn_jax.sim.collide import PAD_QUANTUM, hull_size, hulls, pad_hull, round_up, with_hulls
 from dggn_jax.sim.trial import MjxTrial, TrialResult, trial
 
 RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(TrialResult))
-
-
-def _hulls(model) -> tuple:
-  return model._impl.mesh_convex
-
-
-def _with_hulls(model, hulls) -> object:
-  return model.replace(_impl=model._impl.replace(mesh_convex=tuple(hulls)))
+_hulls, _with_hulls, _pad_hull = hulls, with_hulls, pad_hull  # short names used below and in tests
 
 
 def _models(mt: MjxTrial) -> tuple:
@@ -59,9 +53,7 @@ def _replace_models(mt: MjxTrial, models: Sequence) -> MjxTrial:
 
 def hull_sizes(mt: MjxTrial) -> tuple:
   """Per model, per mesh: (vertices, faces, face width, edges), or None for a mesh without a hull."""
-  return tuple(tuple(None if c is None else (c.vert.shape[0], c.face.shape[0], c.face.shape[1],
-                                             c.edge.shape[0]) for c in _hulls(m))
-               for m in _models(mt))
+  return tuple(tuple(None if c is None else hull_size(c) for c in _hulls(m)) for m in _models(mt))
 
 
 def structure_key(mt: MjxTrial):
@@ -72,33 +64,12 @@ def structure_key(mt: MjxTrial):
   return treedef, tuple(np.shape(x) for x in leaves), tuple(str(np.asarray(x).dtype) for x in leaves), hulls_present
 
 
-def _pad_rows(x: np.ndarray, n: int) -> np.ndarray:
-  x = np.asarray(x)
-  if x.shape[0] == n:
-    return x
-  return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)])
-
-
-def _pad_hull(c, nvert: int, nface: int, width: int, nedge: int):
-  face = np.asarray(c.face)
-  if face.shape[1] < width:
-    face = np.pad(face, ((0, 0), (0, width - face.shape[1]), (0, 0)), mode="edge")
-  return c.replace(vert=_pad_rows(c.vert, nvert), face=_pad_rows(face, nface),
-                   face_normal=_pad_rows(c.face_normal, nface), edge=_pad_rows(c.edge, nedge),
-                   edge_face_normal=_pad_rows(c.edge_face_normal, nedge))
-
-
 # Hull sizes are rounded up to a multiple of this, and every group of a structure key in a process
 # is padded to at least the sizes an earlier group of that key was padded to (``_PADDED``): the
 # test scenes' groups (eval_label), the planning executor's and the training scenes' then share
 # their compiled programs instead of each compiling its own (a program costs tens of seconds).
-PAD_QUANTUM = 8
 _PADDED: dict = {}  # structure key -> hull sizes its groups were last padded to, in this process
 _RUN: set = set()  # (structure key, hull sizes, row size, rows per call, devices) run in this process
-
-
-def _round_up(n: int, q: int = PAD_QUANTUM) -> int:
-  return -(-int(n) // q) * q
 
 
 def pad_targets(trials: Sequence[MjxTrial], floor: tuple | None = None) -> tuple:
@@ -113,7 +84,7 @@ def pad_targets(trials: Sequence[MjxTrial], floor: tuple | None = None) -> tuple
         row.append(None)
         continue
       v, f, w, e = np.max([s[mi][hi] for s in sizes], axis=0)
-      target = (_round_up(v), _round_up(f), int(w), _round_up(e))
+      target = (round_up(v), round_up(f), int(w), round_up(e))
       if floor is not None:
         target = tuple(max(a, b) for a, b in zip(target, floor[mi][hi]))
       row.append(target)

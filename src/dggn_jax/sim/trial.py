@@ -24,6 +24,7 @@ Outcome (the same definition in ``dggn_jax.sim.reference``):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import jax
@@ -33,6 +34,7 @@ from flax import struct
 from dggn_jax.mjx_import import mjx
 
 from dggn_jax.geometry import _check_shape, euler_to_quat
+from dggn_jax.sim.collide import merged_collisions, rounded_hulls
 from dggn_jax.sim.model import PARK_POS, TrialModel
 
 
@@ -66,6 +68,9 @@ class MjxTrial:
   min_object_rise: float = struct.field(pytree_node=False)
   collision_depth: float = struct.field(pytree_node=False)
   max_speed: float = struct.field(pytree_node=False)
+  # Collide all convex pieces in one call per collision function (dggn_jax.sim.collide); False:
+  # MJX's own driver, one call per piece (the hulls are then left at their own sizes).
+  merged: bool = struct.field(pytree_node=False, default=True)
 
 
 # Model fields that stepping never reads once ``put_model`` has built the convex hulls
@@ -83,9 +88,11 @@ def _put_model(m) -> mjx.Model:
   """``mjx.put_model`` with the static mesh fields that stepping never reads emptied.
 
   Every ``mesh_*`` array becomes zero-length and the mesh size counters 0 (``nmesh`` stays);
-  ``geom_rbound_hfield``, the frame shortcut flags, the signature and the name offsets are zeroed, so scenes whose trial models differ only in their meshes'
-  geometry share one compiled program (``dggn_jax.sim.multi`` pads the hulls themselves). The
-  trial never casts rays on this model (rendering builds its own).
+  ``geom_rbound_hfield``, the frame shortcut flags, the signature and the name offsets are zeroed
+  (but the numerics': MJX reads ``max_geom_pairs`` / ``max_contact_points`` by name), so scenes
+  whose trial models differ only in their meshes' geometry share one compiled program
+  (``dggn_jax.sim.multi`` pads the hulls themselves). The trial never casts rays on this model
+  (rendering builds its own).
   """
   model = mjx.put_model(m)
   impl = model._impl.replace(geom_rbound_hfield=np.zeros_like(np.asarray(model._impl.geom_rbound_hfield)))
@@ -94,19 +101,28 @@ def _put_model(m) -> mjx.Model:
   counts = {name: 0 for name in _UNREAD_MESH_COUNTS if hasattr(model, name)}
   zeroed = {f.name: np.zeros_like(np.asarray(getattr(model, f.name)))
             for f in dataclasses.fields(model)
-            if f.name in _UNREAD_ZEROED or (f.name.startswith("name_") and f.name.endswith("adr"))}
+            if f.name in _UNREAD_ZEROED or (f.name.startswith("name_") and f.name.endswith("adr")
+                                            and f.name != "name_numericadr")}
   return model.replace(_impl=impl, **empty, **counts, **zeroed)
 
 
-def make_mjx_trial(tm: TrialModel) -> MjxTrial:
-  """Put a compiled trial model on the default device as an ``MjxTrial``."""
+def make_mjx_trial(tm: TrialModel, merged: bool = True) -> MjxTrial:
+  """Put a compiled trial model on the default device as an ``MjxTrial``.
+
+  ``merged``: round every hull's sizes up (``collide.rounded_hulls``) and collide all pieces of
+  equal hull shapes in one call per collision function (``dggn_jax.sim.collide``; the same contacts as MJX's driver, measured faster);
+  False keeps MJX's per-mesh collision calls.
+  """
   m = tm.mj_model
-  model = _put_model(m)
-  check = model if tm.check_model is m else _put_model(tm.check_model)
+  put = (lambda mm: rounded_hulls(_put_model(mm))) if merged else _put_model
+  model = put(m)
+  check = model if tm.check_model is m else put(tm.check_model)
   s = tm.settings
   ngeom = m.ngeom
+  with merged_collisions() if merged else contextlib.nullcontext():  # contacts sized as stepped
+    data0, check_data0 = mjx.make_data(model), mjx.make_data(check)
   return MjxTrial(
-      model=model, data0=mjx.make_data(model), check_model=check, check_data0=mjx.make_data(check),
+      model=model, data0=data0, check_model=check, check_data0=check_data0,
       gripper_qposadr=tm.gripper_qposadr,
       object_qposadr=tm.object_qposadr, finger_geoms=tuple(tm.finger_geoms),
       object_geom_mask=tuple(bool(g in tm.object_geoms) for g in range(ngeom)),
@@ -114,7 +130,7 @@ def make_mjx_trial(tm: TrialModel) -> MjxTrial:
       finger_travel=float(tm.gripper.finger_travel), close_steps=int(s.close_steps),
       lift_steps=int(s.lift_steps), hold_steps=int(s.hold_steps), lift_height=float(s.lift_height),
       min_object_rise=float(s.min_object_rise), collision_depth=float(s.collision_depth),
-      max_speed=float(s.max_speed))
+      max_speed=float(s.max_speed), merged=bool(merged))
 
 
 def lift_profile(lift_steps: int, lift_height: float) -> np.ndarray:
@@ -140,6 +156,11 @@ def trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
   A non-finite action is replaced by the parked pose before simulation and reported invalid.
   """
   _check_shape("action", action, (6,))
+  with merged_collisions() if mt.merged else contextlib.nullcontext():
+    return _trial(mt, action)
+
+
+def _trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
   action = jnp.asarray(action, jnp.float32)
   finite = jnp.all(jnp.isfinite(action))
   parked = jnp.array(PARK_POS + (0.0, 0.0, 0.0), jnp.float32)
