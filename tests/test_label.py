@@ -180,6 +180,13 @@ def test_shard_option_splits_scenes_between_workers():
   assert all(len(p) in (3, 4) for p in parts) and select_shard(ids, None) == ids
 
 
+def test_chunks_cut_a_group_into_runs_of_about_n_rows():
+  from dggn_jax.sim.label import _chunks
+  assert _chunks(list("abcdefg"), [1000, 1000, 1000, 1000, 500, 100, 0], 128, 16) == [
+      ["a", "b"], ["c", "d"], ["e", "f", "g"]]
+  assert _chunks(["a"], [5], 128, 4) == [["a"]] and _chunks([], [], 128, 4) == []
+
+
 def test_balanced_rounds_draw_until_each_seed_is_filled_or_hopeless():
   """Three seeds whose perturbations succeed 50 %, ~12 % and ~0.5 % of the time (a fake trial:
   success iff the x noise is below a per-seed threshold). Round after round, the first is filled
@@ -224,7 +231,13 @@ def test_mjx_job_prepares_many_scenes_on_a_process_pool_with_the_same_labels(tmp
   scenes = [(f"s{i}", box_asset(size=(0.04 + 0.002 * i, 0.07, 0.10), name=f"b{i}"),
              ObjectPose((0.01 * i, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))) for i in range(POOL_MIN_SCENES)]
   job = dataclasses.replace(JOB, num_seeds=1, processes=2)
-  pooled = label_scenes(scenes, tmp_path / "pool", SETTINGS, seed=7, job=job, progress=False)
+  stats: dict = {}
+  pooled = label_scenes(scenes, tmp_path / "pool", SETTINGS, seed=7, job=job, progress=False, stats=stats)
+  # The one structure group is simulated (and written) in chunks of CHUNK_CALLS calls' rows, all
+  # on one compiled program.
+  from dggn_jax.sim.label import CHUNK_CALLS
+  assert len(stats["groups"]) == -(-POOL_MIN_SCENES // CHUNK_CALLS) >= 2
+  assert sum(g["new_program"] for g in stats["groups"][1:]) == 0
   serial = label_scenes(scenes, tmp_path / "one", SETTINGS, seed=7,
                         job=dataclasses.replace(job, processes=1), progress=False)
   for a, b in zip(pooled, serial):

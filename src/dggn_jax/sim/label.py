@@ -39,6 +39,10 @@ Scene = tuple[str, ObjectAsset, ObjectPose]
 
 MJX_ROW = 128  # grasps per row of a multi-scene MJX batch (one scene per row)
 POOL_MIN_SCENES = 8  # fewer scenes are prepared in-process: a spawn pool's start-up costs seconds
+# MJX: a structure group is simulated (and its shards written) in chunks of scenes of about this
+# many full calls, so a killed job loses at most a chunk in flight, not a whole group (58 scenes
+# of vr101 took 6 minutes on an H100). All chunks of a group share its one compiled program.
+CHUNK_CALLS = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -364,10 +368,25 @@ def _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, 
   if stats is not None:
     stats.update(prepare_s=round(time.perf_counter() - t0, 2), groups=labeller.log)
   for group in group_by_structure(trials):
-    results = _simulate([prepared[i] for i in group], job,
-                        lambda idx, acts: labeller([trials[group[k]] for k in idx], acts))
-    for i, res in zip(group, results):
-      yield todo[i][1], _finish(prepared[i], res, settings, gripper, job, seed)
+    labeller.reserve([trials[i] for i in group])  # one padding, one program for all its chunks
+    for chunk in _chunks(group, [len(prepared[i].actions) for i in group], row,
+                         CHUNK_CALLS * labeller.rows_per_call):
+      results = _simulate([prepared[i] for i in chunk], job,
+                          lambda idx, acts, chunk=chunk: labeller([trials[chunk[k]] for k in idx], acts))
+      for i, res in zip(chunk, results):
+        yield todo[i][1], _finish(prepared[i], res, settings, gripper, job, seed)
+
+
+def _chunks(items: list, sizes: list[int], row: int, rows: int) -> list[list]:
+  """``items`` in order, cut into runs whose rows (ceil(size / row) each) reach ``rows``."""
+  out, cur, n = [], [], 0
+  for item, size in zip(items, sizes):
+    cur.append(item)
+    n += -(-int(size) // row)
+    if n >= rows:
+      out.append(cur)
+      cur, n = [], 0
+  return out + ([cur] if cur else [])
 
 
 def _labelled(todo, settings, seed, job, gripper, devices, progress=False, stats=None):

@@ -148,6 +148,13 @@ class MultiSceneLabeller:
     self.programs: set = set()  # (structure key, hull sizes) run: one compiled program each
     self.log: list[dict] = []  # per group: scenes, grasps, calls, seconds, first call's seconds
 
+  def reserve(self, trials: Sequence[MjxTrial]) -> None:
+    """Grow the padding of the trials' structure key to cover all of them, so that any subset
+    labelled later (a chunk of a group) pads to the same sizes and reuses one program."""
+    for group in group_by_structure(trials):
+      key = structure_key(trials[group[0]])
+      _PADDED[key] = pad_targets([trials[i] for i in group], _PADDED.get(key))
+
   def __call__(self, trials: Sequence[MjxTrial], actions: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
     """Per scene, the trial results of its actions (N_i, 6) as a dict of (N_i,) arrays."""
     if len(trials) != len(actions):
