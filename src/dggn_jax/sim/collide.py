@@ -6,18 +6,20 @@ convex routines take the mesh's vertex, face and edge arrays as static shapes. A
 33 convex pieces, touched by the table and two fingers, is 66 small calls per physics step, each
 vmapped over one or two geom pairs: on a GPU that is kernel launches and little work.
 
-When the pieces' convex data have equal shapes (``trial.make_mjx_trial`` pads every hull of a
-model to one size: repeated last rows, which no collision routine's max / arg-max / min can
-tell from the original), the pairs of all of them can go through one vmapped call, the mesh data
-gathered per pair instead of broadcast. ``merged_collisions()`` swaps MJX's collision function
-for ``collision`` below while a trial is traced:
+When pieces' convex data have equal shapes (``trial.make_mjx_trial`` rounds every hull's vertex,
+face and edge counts up to a multiple of ``PAD_QUANTUM`` by repeating last rows, which no
+collision routine's max / arg-max / min can tell from the original), their pairs go through one
+vmapped call, the mesh data gathered per pair instead of broadcast. ``merged_collisions()`` swaps
+MJX's ``collision`` and ``make_condim`` for the two below while a trial is built and traced:
 
-* groups are merged only where that is exact: same geom types and condim, same non-mesh data
-  ids, equal convex shapes; height fields, SDFs and the ``max_geom_pairs`` broad phase keep MJX's
-  own path (with ``max_geom_pairs`` or ``max_contact_points`` set, MJX's driver runs unchanged);
-* contacts come out in MJX's order (a static permutation), so the constraint rows, and with them
-  the solver's arithmetic, are the ones MJX would build. Tested: equal contacts to MJX's driver,
-  equal labels.
+* keys are merged only where that is exact: same geom types and condim, same non-mesh data ids,
+  equal convex shapes; a model with height fields or SDFs, or with ``max_contact_points`` set,
+  runs MJX's own driver;
+* contacts come out in MJX's order (each merged call is split back per key), so the constraint
+  rows, and with them the solver's arithmetic, are the ones MJX would build. Tested: the same
+  pairs, distances and frames as MJX's driver; the same labels;
+* ``max_geom_pairs`` (MJX's bounding-sphere broad phase) applies to a whole merged class: the N
+  nearest of all its pairs (MJX applies it per key, where a key here has one or two pairs).
 """
 
 from __future__ import annotations
@@ -211,7 +213,8 @@ def collision(m, d):
   groups = _driver._contact_groups(m, d)
   filled: dict = {}  # first key of a class (or each key) -> its contacts
   for keys in _classes(m, list(groups)):
-    if len(keys) == 1 and _cap(m, keys, int(groups[keys[0]].geom.shape[0])) == int(groups[keys[0]].geom.shape[0]):
+    pairs = int(groups[keys[0]].geom.shape[0])
+    if len(keys) == 1 and _cap(m, keys, pairs) == pairs:
       key = keys[0]  # nothing to merge or cut: MJX's own call
       contact = groups[key]
       func = _driver._COLLISION_FUNC[key.types]
@@ -263,4 +266,6 @@ def merged_collisions() -> Iterator[None]:
     _driver.collision, _driver.make_condim = saved
 
 
-assert _forward.collision_driver is _driver  # forward.fwd_position looks the function up there
+if _forward.collision_driver is not _driver:  # fwd_position must look the function up there
+  raise ImportError("mujoco.mjx's forward no longer calls collision_driver.collision; "
+                    "dggn_jax.sim.collide needs updating for this mujoco-mjx version")

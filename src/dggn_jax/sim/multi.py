@@ -9,7 +9,8 @@ seconds; the paper's 202 scenes were 202 compilations.
 Here trials of many scenes share one call and one program:
 
 * ``trial.make_mjx_trial`` already blanks the mesh fields that stepping never reads (so the jit
-  key holds only what the dynamics use).
+  key holds only what the dynamics use), and rounds hull sizes up so that a scene's pieces of
+  similar size collide in one call (``dggn_jax.sim.collide``).
 * ``structure_key`` groups scenes whose trial models have the same pytree structure and leaf
   shapes, apart from the sizes of their convex hulls (face, edge and vertex counts per piece).
 * ``pad_hulls`` brings a group's hulls to common sizes (``pad_targets``: the largest, rounded up,
