@@ -8,8 +8,8 @@ import pytest
 from dggn_jax.scene import ObjectPose
 from dggn_jax.sim.label import BatchLabeller
 from dggn_jax.sim.model import build_trial_model
-from dggn_jax.sim.multi import (MultiSceneLabeller, _hulls, _pad_hull, _with_hulls, group_by_structure,
-                                PAD_QUANTUM, hull_sizes, pad_hulls, pad_targets,
+from dggn_jax.sim.collide import PAD_QUANTUM, hulls, pad_hull, with_hulls
+from dggn_jax.sim.multi import (MultiSceneLabeller, group_by_structure, hull_sizes, pad_hulls, pad_targets,
                                 structure_key)
 from dggn_jax.sim.primitives import box_asset, cylinder_asset
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
@@ -29,10 +29,10 @@ def _grasps(tm, asset, n, seed):
 
 def _enlarged(mt, extra=3):
   """The trial with every hull given ``extra`` repeated vertices, faces and edges."""
-  hulls = [None if c is None else _pad_hull(c, c.vert.shape[0] + extra, c.face.shape[0] + extra,
+  padded = [None if c is None else pad_hull(c, c.vert.shape[0] + extra, c.face.shape[0] + extra,
                                             c.face.shape[1] + 1, c.edge.shape[0] + extra)
-           for c in _hulls(mt.model)]
-  model = _with_hulls(mt.model, hulls)
+            for c in hulls(mt.model)]
+  model = with_hulls(mt.model, padded)
   return mt.replace(model=model, check_model=model)
 
 

@@ -323,11 +323,12 @@ def _mjx_summary(stats: dict) -> dict:
   compiled programs and what their first (compiling) calls took."""
   groups = stats["groups"]
   sim_s = sum(g["seconds"] for g in groups)
+  grasps = sum(g["grasps"] for g in groups)
   new = [g for g in groups if g["new_program"]]
-  return {"prepare_s": stats.get("prepare_s"), "simulated": sum(g["grasps"] for g in groups),
+  return {"prepare_s": stats.get("prepare_s"), "simulated": grasps,
           "calls": sum(g["calls"] for g in groups), "simulate_s": round(sim_s, 2),
           "programs_compiled": len(new), "compiling_first_calls_s": round(sum(g["first_call_s"] for g in new), 2),
-          "grasps_per_s": round(sum(g["grasps"] for g in groups) / max(sim_s, 1e-9), 1)}
+          "grasps_per_s": round(grasps / max(sim_s, 1e-9), 1)}
 
 
 def _all(table: dict) -> dict:

@@ -101,10 +101,6 @@ def _raw(func):
   return free["collision_fn"], int(free["ncon"])
 
 
-def _convex(m, data_id: int):
-  return m._impl.mesh_convex[data_id]
-
-
 def _class_key(m, key):
   """Keys of one class can share a call: same function, condim, and per side either the same
   non-mesh data id or convex data of equal shapes. Other keys are classes of their own."""
@@ -114,7 +110,7 @@ def _class_key(m, key):
   sides = []
   for t, did in zip(types, key.data_ids):
     if t == int(GeomType.MESH):
-      c = _convex(m, int(did))
+      c = hulls(m)[int(did)]
       sides.append(("mesh",) + tuple(np.shape(getattr(c, f)) for f in _CONVEX_FIELDS))
     else:
       sides.append(("id", int(did)))
@@ -185,7 +181,7 @@ def _run(m, d, keys, geom, data_ids, meshes):
     elif t == int(GeomType.MESH):
       ids, uniq = data_ids[i], meshes[i]
       # the hulls may be traced (models are jit / vmap arguments): stack with jnp
-      table = {f: jp.stack([jp.asarray(getattr(_convex(m, u), f)) for u in uniq]) for f in _CONVEX_FIELDS}
+      table = {f: jp.stack([jp.asarray(getattr(hulls(m)[u], f)) for u in uniq]) for f in _CONVEX_FIELDS}
       if isinstance(ids, np.ndarray):
         sel = np.searchsorted(np.asarray(uniq), ids)
       else:
@@ -226,7 +222,8 @@ def collision(m, d):
     contact = _concat(members)
     data_ids = [np.concatenate([np.full(n, int(k.data_ids[i])) for k, n in zip(keys, counts)]) for i in (0, 1)]
     meshes = [sorted(set(ids.tolist())) for ids in data_ids]
-    total, n = sum(counts), _cap(m, keys, sum(counts))
+    total = sum(counts)
+    n = _cap(m, keys, total)
     if n < total:  # broad phase: the n pairs whose bounding spheres are nearest
       pos1, pos2 = d.geom_xpos[contact.geom.T]
       size1, size2 = m.geom_rbound[contact.geom.T]

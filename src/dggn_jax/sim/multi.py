@@ -35,11 +35,10 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from dggn_jax.sim.collide import PAD_QUANTUM, hull_size, hulls, pad_hull, round_up, with_hulls
+from dggn_jax.sim.collide import hull_size, hulls, pad_hull, round_up, with_hulls
 from dggn_jax.sim.trial import MjxTrial, TrialResult, trial
 
 RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(TrialResult))
-_hulls, _with_hulls, _pad_hull = hulls, with_hulls, pad_hull  # short names used below and in tests
 
 
 def _models(mt: MjxTrial) -> tuple:
@@ -54,14 +53,14 @@ def _replace_models(mt: MjxTrial, models: Sequence) -> MjxTrial:
 
 def hull_sizes(mt: MjxTrial) -> tuple:
   """Per model, per mesh: (vertices, faces, face width, edges), or None for a mesh without a hull."""
-  return tuple(tuple(None if c is None else hull_size(c) for c in _hulls(m)) for m in _models(mt))
+  return tuple(tuple(None if c is None else hull_size(c) for c in hulls(m)) for m in _models(mt))
 
 
 def structure_key(mt: MjxTrial):
   """Hashable key: trials with equal keys can be padded to one shape and share one program."""
-  stripped = _replace_models(mt, [_with_hulls(m, [None] * len(_hulls(m))) for m in _models(mt)])
+  stripped = _replace_models(mt, [with_hulls(m, [None] * len(hulls(m))) for m in _models(mt)])
   leaves, treedef = jax.tree.flatten(stripped)
-  hulls_present = tuple(tuple(c is None for c in _hulls(m)) for m in _models(mt))
+  hulls_present = tuple(tuple(c is None for c in hulls(m)) for m in _models(mt))
   return treedef, tuple(np.shape(x) for x in leaves), tuple(str(np.asarray(x).dtype) for x in leaves), hulls_present
 
 
@@ -75,7 +74,7 @@ _RUN: set = set()  # (structure key, hull sizes, row size, rows per call, device
 
 def pad_targets(trials: Sequence[MjxTrial], floor: tuple | None = None) -> tuple:
   """Per model, per mesh: the (vertices, faces, face width, edges) to pad to: the group's largest,
-  counts rounded up to ``PAD_QUANTUM``, and no smaller than ``floor`` (an earlier group's)."""
+  counts rounded up to ``collide.PAD_QUANTUM``, and no smaller than ``floor`` (an earlier group's)."""
   sizes = [hull_sizes(t) for t in trials]
   out = []
   for mi, model_sizes in enumerate(sizes[0]):
@@ -93,6 +92,12 @@ def pad_targets(trials: Sequence[MjxTrial], floor: tuple | None = None) -> tuple
   return tuple(out)
 
 
+def _grow_padding(key, trials: Sequence[MjxTrial]) -> tuple:
+  """The padding of structure ``key`` grown to cover ``trials`` (kept for later groups)."""
+  _PADDED[key] = pad_targets(trials, _PADDED.get(key))
+  return _PADDED[key]
+
+
 def pad_hulls(trials: Sequence[MjxTrial], targets: tuple | None = None) -> list[MjxTrial]:
   """The trials (one ``structure_key``) with every hull padded to ``targets`` (default
   ``pad_targets(trials)``)."""
@@ -103,8 +108,8 @@ def pad_hulls(trials: Sequence[MjxTrial], targets: tuple | None = None) -> list[
   for t in trials:
     models = []
     for mi, m in enumerate(_models(t)):
-      hulls = [None if c is None else _pad_hull(c, *targets[mi][hi]) for hi, c in enumerate(_hulls(m))]
-      models.append(_with_hulls(m, hulls))
+      padded = [None if c is None else pad_hull(c, *targets[mi][hi]) for hi, c in enumerate(hulls(m))]
+      models.append(with_hulls(m, padded))
     out.append(_replace_models(t, models))
   return out
 
@@ -153,8 +158,7 @@ class MultiSceneLabeller:
     """Grow the padding of the trials' structure key to cover all of them, so that any subset
     labelled later (a chunk of a group) pads to the same sizes and reuses one program."""
     for group in group_by_structure(trials):
-      key = structure_key(trials[group[0]])
-      _PADDED[key] = pad_targets([trials[i] for i in group], _PADDED.get(key))
+      _grow_padding(structure_key(trials[group[0]]), [trials[i] for i in group])
 
   def __call__(self, trials: Sequence[MjxTrial], actions: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
     """Per scene, the trial results of its actions (N_i, 6) as a dict of (N_i,) arrays."""
@@ -182,8 +186,7 @@ class MultiSceneLabeller:
   def _group(self, trials: list[MjxTrial], acts: list[np.ndarray]) -> list[dict]:
     t0 = time.perf_counter()
     key = structure_key(trials[0])
-    targets = pad_targets(trials, _PADDED.get(key))
-    _PADDED[key] = targets
+    targets = _grow_padding(key, trials)
     shapes = (key, targets, self.row_size, self.rows_per_call, self.devices)
     new_program = shapes not in _RUN  # the jit compiles once per input shapes, process-wide
     _RUN.add(shapes)

@@ -110,8 +110,9 @@ def make_mjx_trial(tm: TrialModel, merged: bool = True) -> MjxTrial:
   """Put a compiled trial model on the default device as an ``MjxTrial``.
 
   ``merged``: round every hull's sizes up (``collide.rounded_hulls``) and collide all pieces of
-  equal hull shapes in one call per collision function (``dggn_jax.sim.collide``; the same contacts as MJX's driver, measured faster);
-  False keeps MJX's per-mesh collision calls.
+  equal hull shapes in one call per collision function (``dggn_jax.sim.collide``: the same
+  contacts as MJX's driver; measured, half the compile time, the same steady rate on an H100,
+  1.8x slower steady on CPU); False keeps MJX's per-mesh collision calls.
   """
   m = tm.mj_model
   put = (lambda mm: rounded_hulls(_put_model(mm))) if merged else _put_model
