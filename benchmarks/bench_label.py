@@ -106,7 +106,7 @@ def main() -> int:
     print(f"wrote {path}", flush=True)
 
   rows = []
-  for (config, settings), (category, asset) in [(c, o) for c in configs for o in objs]:
+  for (config, settings), (category, asset) in [(c, o) for o in objs for c in configs]:  # per object, every config
     if time.perf_counter() - t_start > args.time_budget:
       print(f"time budget reached; skipping {config} {category}", flush=True)
       skipped.append(f"{config}:{category}")
@@ -141,7 +141,7 @@ def main() -> int:
     near, _ = perturb(seeds, math.ceil(half / len(seeds)), rng, pos_std=0.01, rot_std=math.radians(5))
     far, _ = perturb(seeds, math.ceil(half / len(seeds)), rng)
     sample = np.concatenate([near[:half], far[:half]]).astype(np.float32)
-    mjx_lab = BatchLabeller(make_mjx_trial(tm), args.batch, devices)(sample)["success"]
+    mjx_lab = labeller(sample)["success"]  # same compiled batch (padded): no second compile
     t0 = time.perf_counter()
     ref = run_reference(tm_ref, sample, processes=cores)
     c_ref_rate = len(sample) / (time.perf_counter() - t0)

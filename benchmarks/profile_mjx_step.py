@@ -7,6 +7,8 @@ closing) steps ``--steps`` times in one jitted scan, per variant:
 * ``unmerged``: MJX's own collision driver
 * ``iter1``: 1 solver and 1 line-search iteration (what the solver costs)
 * ``capN``: box-mesh pairs cut to the N nearest (what narrow-phase collision costs)
+* ``planeN``: table-piece pairs cut to the N lowest (``TrialSettings.max_plane_pairs``)
+* variants combine with ``+``, e.g. ``cap8+plane4``
 * ``nocontact``: contacts disabled (what everything but contacts costs)
 
     python benchmarks/profile_mjx_step.py --object cup_000 --batch 8192 --steps 50
@@ -53,15 +55,17 @@ def main(argv=None) -> int:
   print(f"{jax.devices()[0].device_kind}: {args.object} ({len(asset.pieces)} pieces), batch {args.batch}, "
         f"{args.steps} steps", flush=True)
   for v in args.variants:
+    parts = set(v.split("+"))
+    num = lambda prefix: next((int(t[len(prefix):]) for t in parts if t.startswith(prefix)), -1)
     settings = dataclasses.replace(LABEL_SETTINGS, piece_bins=(13, 19, 25, 33),
-                                   max_geom_pairs=int(v[3:]) if v.startswith("cap") else -1)
-    if v == "iter1":
+                                   max_geom_pairs=num("cap"), max_plane_pairs=num("plane"))
+    if "iter1" in parts:
       settings = dataclasses.replace(settings, iterations=1, ls_iterations=1)
     tm = build_trial_model(asset, pose, settings=settings)
     mjm = tm.mj_model
-    if v == "nocontact":
+    if "nocontact" in parts:
       mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    merged = v != "unmerged"
+    merged = "unmerged" not in parts
     ctx = merged_collisions if merged else contextlib.nullcontext
     m = rounded_hulls(_put_model(mjm)) if merged else _put_model(mjm)
     with ctx():

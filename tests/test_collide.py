@@ -103,3 +103,31 @@ def test_broad_phase_cap_keeps_every_touching_contact_and_sizes_the_contacts():
 def test_mjx_wrapper_shape_is_checked():
   with pytest.raises(RuntimeError, match="collider wrapper"):
     collide._raw(lambda m, d, key, geom: None)
+
+
+def test_plane_cap_keeps_the_pieces_reaching_lowest():
+  k = 4
+  settings = dataclasses.replace(LABEL_SETTINGS, max_plane_pairs=k)
+  tm, m = _model()
+  tmc = build_trial_model(bowl_asset(segments=8), POSE, settings=settings)
+  mc = collide.rounded_hulls(_put_model(tmc.check_model))
+  groups = mjx._src.collision_driver._geom_groups(mc)
+  plane_mesh = [sum(len(groups[kk]) for kk in keys) for keys in collide._classes(mc, list(groups))
+                if sorted(int(t) for t in keys[0].types) == [0, 7]]
+  assert max(plane_mesh) > k  # the cap bites
+  assert len(collide.make_condim(m)) - len(collide.make_condim(mc)) == 4 * sum(max(0, n - k) for n in plane_mesh)
+  d = _placed(tmc, mc, GRIPPER_AT[0])
+  a = tmc.object_qposadr
+  tilt = np.deg2rad(25.0)  # tilted about an axis off the sectors' symmetry: distinct heights
+  axis = np.array([np.cos(0.3), np.sin(0.3), 0.0])
+  qpos = np.array(d.qpos)
+  qpos[a + 2] += 0.05
+  qpos[a + 3:a + 7] = np.concatenate([[np.cos(tilt / 2)], np.sin(tilt / 2) * axis])
+  d = _forward(True)(mc, d.replace(qpos=jnp.asarray(qpos)))
+  c = d._impl.contact
+  table, rbound = tmc.table_geom, np.asarray(tmc.check_model.geom_rbound)
+  big_class = [g for g in tmc.object_geoms if rbound[g] == max(rbound[list(tmc.object_geoms)])]
+  height = {g: float(np.asarray(d.geom_xpos)[g, 2] - rbound[g]) for g in big_class}
+  lowest = sorted(height, key=height.get)[:k]
+  kept = {int(g[1]) for g in np.asarray(c.geom) if g[0] == table and int(g[1]) in height}
+  assert kept == set(lowest)

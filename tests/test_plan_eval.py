@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -81,3 +83,25 @@ def test_report_tables_bold_the_better_model():
   assert "random guess" in md
   times = report.times_markdown({"render": {"seconds": 2.0}, "label": {"seconds": 3.5}})
   assert "**5.5**" in times
+
+
+def test_stage_times_add_up_over_resumed_and_interrupted_calls(tmp_path, monkeypatch):
+  from dggn_jax import pipeline
+  from dggn_jax.recipe import load_recipe
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path, progress=False)
+  clock = iter([0.0, 7.0, 10.0, 12.0, 20.0, 21.0])  # (start, end) of three calls of one stage
+  monkeypatch.setattr(pipeline.time, "perf_counter", lambda: next(clock))
+
+  def killed():
+    raise KeyboardInterrupt("signal 15")
+  monkeypatch.setattr(pipe, "stage_objects", killed, raising=False)
+  with pytest.raises(KeyboardInterrupt):
+    pipe.run(["objects"])
+  monkeypatch.setattr(pipe, "stage_objects", lambda: {"objects": 3}, raising=False)
+  pipe.run(["objects"])
+  pipe.run(["objects"])
+  rec = json.loads((tmp_path / "stages.json").read_text())["objects"]
+  assert rec["seconds"] == 1.0 and rec["seconds_all_calls"] == 10.0 and rec["objects"] == 3
+  assert [c["completed"] for c in rec["calls"]] == [False, True, True]
+  md = report.times_markdown({"objects": rec, "render": {"seconds": 4.0}})
+  assert "| objects | 1.0 | 10.0 | 3 (1) |" in md and "**14.0**" in md

@@ -64,6 +64,8 @@ def test_settings_validation_and_steps():
     TrialSettings(solver="pgs")
   with pytest.raises(ValueError, match="lift_height"):
     TrialSettings(lift_height=0.05, min_object_rise=0.02)
+  with pytest.raises(ValueError, match="max_plane_pairs"):
+    TrialSettings(max_plane_pairs=0)
 
 
 def test_static_scene_is_at_rest(box_trials):

@@ -66,10 +66,21 @@ class Pipeline:
                            f"{mine[k]}); use a new --workdir for this recipe")
     atomic_write_json(path, mine)
 
-  def _record(self, stage: str, seconds: float, info: dict) -> None:
+  def _record(self, stage: str, seconds: float, info: dict, completed: bool = True) -> None:
+    """``W/stages.json``: per stage the last call's seconds and info, and every call's seconds
+    (``calls``; one interrupted by a signal or an error has ``completed: false``), so a stage that
+    took several calls (a resumed run) shows what it cost in all (``seconds_all_calls``)."""
     path = self.workdir / "stages.json"
     rec = read_json(path) if path.exists() else {}
-    rec[stage] = {"seconds": round(seconds, 2), "finished": time.strftime("%Y-%m-%d %H:%M:%S"), **info}
+    now = time.strftime("%Y-%m-%d %H:%M:%S")
+    calls = rec.get(stage, {}).get("calls", []) + [{"seconds": round(seconds, 2), "at": now,
+                                                    "completed": completed}]
+    total = round(sum(c["seconds"] for c in calls), 2)
+    if completed:
+      rec[stage] = {"seconds": round(seconds, 2), "finished": now, **info, "calls": calls,
+                    "seconds_all_calls": total}
+    else:
+      rec[stage] = dict(rec.get(stage, {}), calls=calls, seconds_all_calls=total)
     atomic_write_json(path, rec)
 
   def run(self, stages=STAGES) -> dict:
@@ -80,7 +91,11 @@ class Pipeline:
     for i, stage in enumerate(s for s in STAGES if s in stages):
       print(f"\n== [{i + 1}/{len(stages)}] {stage} ==", flush=True)
       t0 = time.perf_counter()
-      info = getattr(self, f"stage_{stage}")() or {}
+      try:
+        info = getattr(self, f"stage_{stage}")() or {}
+      except BaseException:  # killed (SIGTERM / Ctrl-C) or failed: keep what the call cost
+        self._record(stage, time.perf_counter() - t0, {}, completed=False)
+        raise
       dt = time.perf_counter() - t0
       self._record(stage, dt, info)
       times[stage] = dt

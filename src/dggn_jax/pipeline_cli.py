@@ -10,6 +10,7 @@ Every command resumes: run it again after an interruption and finished work is s
 from __future__ import annotations
 
 import argparse
+import signal
 import time
 from pathlib import Path
 
@@ -27,6 +28,10 @@ def enable_compile_cache(path: Path) -> None:
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def _terminated(signum, frame):
+  raise KeyboardInterrupt(f"signal {signum}")
+
+
 def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cache=True) -> int:
   from dggn_jax.pipeline import STAGES, Pipeline
   from dggn_jax.recipe import load_recipe
@@ -34,6 +39,7 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   if compile_cache:
     enable_compile_cache(Path(workdir) / "xla_cache")
   stages = list(stages or STAGES)
+  signal.signal(signal.SIGTERM, _terminated)  # `timeout` / a scheduler: the stage records its time
   t0 = time.perf_counter()
   pipe = Pipeline(recipe, workdir, progress=progress)
   times = pipe.run(stages)

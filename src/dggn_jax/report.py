@@ -73,14 +73,30 @@ def planning_markdown(tables: dict) -> str:
 
 
 def times_markdown(stages: dict) -> str:
-  lines = ["| stage | wall time (s) | finished |", "| --- | ---: | --- |"]
-  total = 0.0
+  """The stage time table: the last call's wall time, and where a stage took several calls
+  (a resumed run, or one cut by a time limit) the sum over all of them."""
   from dggn_jax.pipeline import STAGES
-  for name in sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES)):
+  names = sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES))
+  multi = any(len(stages[n].get("calls", [])) > 1 for n in names)
+  head = "| stage | wall time (s) | finished |" if not multi else \
+      "| stage | last call (s) | all calls (s) | calls (interrupted) | finished |"
+  lines = [head, "| --- | ---: | --- |" if not multi else "| --- | ---: | ---: | ---: | --- |"]
+  total = total_all = 0.0
+  for name in names:
     rec = stages[name]
-    lines.append(f"| {name} | {rec['seconds']:.1f} | {rec.get('finished', '')} |")
-    total += rec["seconds"]
-  lines.append(f"| **total** | **{total:.1f}** | |")
+    last = rec.get("seconds")
+    last_txt = "-" if last is None else f"{last:.1f}"
+    if multi:
+      calls = rec.get("calls", [])
+      cut = sum(not c.get("completed", True) for c in calls)
+      everything = rec.get("seconds_all_calls", last or 0.0)
+      lines.append(f"| {name} | {last_txt} | {everything:.1f} | {len(calls)} ({cut}) | {rec.get('finished', '')} |")
+      total_all += everything
+    else:
+      lines.append(f"| {name} | {last_txt} | {rec.get('finished', '')} |")
+    total += last or 0.0
+  lines.append(f"| **total** | **{total:.1f}** | **{total_all:.1f}** | | |" if multi else
+               f"| **total** | **{total:.1f}** | |")
   return "\n".join(lines) + "\n"
 
 
@@ -347,7 +363,7 @@ def _data_section(W: Path, stages: dict) -> list[str]:
                      ("eval_label", "evaluation grasps")):
     rec = stages.get(name)
     if rec:
-      info = {k: v for k, v in rec.items() if k not in ("seconds", "finished")}
+      info = {k: v for k, v in rec.items() if k not in ("seconds", "finished", "calls", "seconds_all_calls")}
       lines.append(f"* {what}: " + ", ".join(f"{k} {_fmt(v, 3) if isinstance(v, float) else v}"
                                              for k, v in info.items()))
   return lines + [""]

@@ -37,10 +37,11 @@ from mujoco.mjx._src import mesh as _mesh
 from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
 from mujoco.mjx._src.types import GeomType
 
+from dggn_jax.sim.settings import PLANE_PAIRS
+
 _CONVEX_FIELDS = ("vert", "face", "face_normal", "edge", "edge_face_normal")
 PAD_QUANTUM = 8  # hull vertex, face and edge counts are padded to multiples of this
 _UNMERGED = {int(GeomType.HFIELD), int(getattr(GeomType, "SDF", 8))}
-_NO_BROADPHASE = {int(GeomType.HFIELD), int(GeomType.PLANE)}
 
 
 def round_up(n: int, q: int = PAD_QUANTUM) -> int:
@@ -131,12 +132,29 @@ def _classes(m, keys) -> list[list]:
 
 
 def _cap(m, keys, npairs: int) -> int:
-  """Pairs a class runs its function on: all, or the ``max_geom_pairs`` nearest (MJX's
-  bounding-sphere broad phase, applied here to the whole class); planes and height fields: all."""
-  k = _driver._numeric(m, "max_geom_pairs")
-  if k < 0 or npairs <= k or set(int(t) for t in keys[0].types) & _NO_BROADPHASE:
+  """Pairs a class runs its function on: all, or its nearest few. Mesh classes: the
+  ``max_geom_pairs`` nearest (MJX's bounding-sphere broad phase, applied here to the whole
+  class); plane classes: the ``PLANE_PAIRS`` nearest to the plane (see ``_gaps``); height
+  fields: all."""
+  types = set(int(t) for t in keys[0].types)
+  if int(GeomType.HFIELD) in types:
+    return npairs
+  k = _driver._numeric(m, PLANE_PAIRS if int(GeomType.PLANE) in types else "max_geom_pairs")
+  if k < 0 or npairs <= k:
     return npairs
   return int(k)
+
+
+def _gaps(m, d, keys, geom):
+  """Lower bounds on the pairs' distances, for the broad phase: bounding spheres' gap, or for a
+  plane (always the first geom of its pairs) the signed height of the other geom's bounding
+  sphere above it."""
+  g1, g2 = geom.T
+  if int(keys[0].types[0]) == int(GeomType.PLANE):
+    normal = d.geom_xmat[g1][:, :, 2]
+    return jp.sum(normal * (d.geom_xpos[g2] - d.geom_xpos[g1]), axis=-1) - m.geom_rbound[g2]
+  gap = jax.vmap(jp.linalg.norm)(d.geom_xpos[g2] - d.geom_xpos[g1])
+  return gap - (m.geom_rbound[g1] + m.geom_rbound[g2])
 
 
 def make_condim(m, impl=None) -> np.ndarray:
@@ -225,10 +243,7 @@ def collision(m, d):
     total = sum(counts)
     n = _cap(m, keys, total)
     if n < total:  # broad phase: the n pairs whose bounding spheres are nearest
-      pos1, pos2 = d.geom_xpos[contact.geom.T]
-      size1, size2 = m.geom_rbound[contact.geom.T]
-      gap = jax.vmap(jp.linalg.norm)(pos2 - pos1) - (size1 + size2)
-      _, idx = jax.lax.top_k(-gap, k=n)
+      _, idx = jax.lax.top_k(-_gaps(m, d, keys, contact.geom), k=n)
       contact = _take(contact, idx)
       data_ids = [jp.asarray(ids)[idx] for ids in data_ids]
     dist, pos, frame, ncon = _run(m, d, keys, contact.geom, data_ids, meshes)

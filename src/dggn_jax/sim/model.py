@@ -16,7 +16,7 @@ from dggn_jax.objects.asset import ObjectAsset
 from dggn_jax.scene import COLLISION_GROUP, ObjectPose, scene_spec
 from dggn_jax.sim.gripper import (FINGER_BODIES, FINGER_GEOMS, GRIPPER_BIT, GRIPPER_BODY, OBJECT_BIT,
                                   PALM_GEOM, TABLE_BIT, GripperSpec, add_gripper)
-from dggn_jax.sim.settings import TrialSettings
+from dggn_jax.sim.settings import PLANE_PAIRS, TrialSettings
 
 PARK_POS = (0.0, 0.0, 2.0)  # where the gripper waits while the scene settles (far above it)
 
@@ -100,8 +100,8 @@ def trial_spec(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec,
     for geom in spec.geoms:
       if geom.name == PALM_GEOM:
         geom.contype = geom.conaffinity = 0
-  for name in ("max_contact_points", "max_geom_pairs"):
-    value = int(getattr(settings, name))
+  for field, name in (("max_contact_points",) * 2, ("max_geom_pairs",) * 2, ("max_plane_pairs", PLANE_PAIRS)):
+    value = int(getattr(settings, field))
     if value > 0:
       spec.add_numeric(name=name, data=[float(value)])
   return spec

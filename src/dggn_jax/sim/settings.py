@@ -14,6 +14,8 @@ import math
 
 import mujoco
 
+# The model numeric (ours, not MJX's) that carries max_plane_pairs to dggn_jax.sim.collide.
+PLANE_PAIRS = "dggn_max_plane_pairs"
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 
@@ -47,6 +49,9 @@ class TrialSettings:
   palm_contacts: bool = True
   max_contact_points: int = -1  # MJX contact cap (numeric max_contact_points); -1 = none
   max_geom_pairs: int = -1  # MJX broad-phase cap per collision function; -1 = none
+  # ours (dggn_jax.sim.collide, merged collisions only): a plane's pairs with the mesh pieces of
+  # one shape class cut to the N whose bounding spheres reach lowest; -1 = none
+  max_plane_pairs: int = -1
   # MJX compile sharing: an object with n collision pieces gets inert filler pieces up to the
   # smallest bin >= n (see dggn_jax.sim.model.add_filler_pieces), so objects of different piece
   # counts share one compiled trial. () = off. Physics are unchanged (fillers never touch).
@@ -79,7 +84,7 @@ class TrialSettings:
       raise ValueError(f"TrialSettings.lift_height must be >= 0.10 m, got {self.lift_height}")
     if not (self.collision_depth >= 0 and self.max_speed > 0):
       raise ValueError("TrialSettings needs collision_depth >= 0 and max_speed > 0")
-    for name in ("max_contact_points", "max_geom_pairs"):
+    for name in ("max_contact_points", "max_geom_pairs", "max_plane_pairs"):
       v = int(getattr(self, name))
       if v == 0 or v < -1:
         raise ValueError(f"TrialSettings.{name} must be -1 (off) or >= 1, got {v}")
