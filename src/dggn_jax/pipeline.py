@@ -77,8 +77,8 @@ class Pipeline:
                                                     "completed": completed}]
     total = round(sum(c["seconds"] for c in calls), 2)
     if completed:
-      rec[stage] = {"seconds": round(seconds, 2), "finished": now, **info, "calls": calls,
-                    "seconds_all_calls": total}
+      rec[stage] = {**info, "seconds": round(seconds, 2), "finished": now, "calls": calls,
+                    "seconds_all_calls": total}  # the wall time, not a stage's own "seconds" 
     else:
       rec[stage] = dict(rec.get(stage, {}), calls=calls, seconds_all_calls=total)
     atomic_write_json(path, rec)
