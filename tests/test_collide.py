@@ -29,10 +29,12 @@ def _forward(merged: bool):
   return jax.jit(f)
 
 
-def _model(max_geom_pairs=-1):
-  settings = dataclasses.replace(LABEL_SETTINGS, max_geom_pairs=max_geom_pairs)
+def _model(max_geom_pairs=-1, max_plane_pairs=-1, dynamics=False):
+  """The bowl's trial: its check model (every gripper pair), or with ``dynamics`` the stepped model
+  (no palm contacts; the only one that carries caps)."""
+  settings = dataclasses.replace(LABEL_SETTINGS, max_geom_pairs=max_geom_pairs, max_plane_pairs=max_plane_pairs)
   tm = build_trial_model(bowl_asset(segments=8), POSE, settings=settings)
-  return tm, collide.rounded_hulls(_put_model(tm.check_model))
+  return tm, collide.rounded_hulls(_put_model(tm.mj_model if dynamics else tm.check_model))
 
 
 def _placed(tm, m, pos):
@@ -83,14 +85,16 @@ def test_merged_contacts_equal_mjx_contacts_in_mjx_order(uncapped):
 
 
 def test_broad_phase_cap_keeps_every_touching_contact_and_sizes_the_contacts():
-  tm, m = _model()
-  tmc, mc = _model(max_geom_pairs=12)
+  tm, m = _model(dynamics=True)
+  tmc, mc = _model(max_geom_pairs=6, dynamics=True)
+  uncut = collide.rounded_hulls(_put_model(tmc.check_model))
+  assert len(collide.make_condim(uncut)) > len(collide.make_condim(mc))  # the placement check is not capped
   groups = mjx._src.collision_driver._geom_groups(mc)
   box_mesh = [sum(len(groups[k]) for k in keys) for keys in collide._classes(mc, list(groups))
               if sorted(int(t) for t in keys[0].types) == [6, 7]]  # (box, mesh) classes: pairs each
-  assert max(box_mesh) > 12  # the cap bites
+  assert max(box_mesh) > 6  # the cap bites
   full, capped = collide.make_condim(m), collide.make_condim(mc)
-  assert len(full) - len(capped) == 4 * sum(max(0, n - 12) for n in box_mesh)  # 4 contacts a pair
+  assert len(full) - len(capped) == 4 * sum(max(0, n - 6) for n in box_mesh)  # 4 contacts a pair
   for pos in GRIPPER_AT:
     a = _forward(True)(m, _placed(tm, m, pos))._impl.contact
     b = _forward(True)(mc, _placed(tmc, mc, pos))._impl.contact
@@ -107,10 +111,8 @@ def test_mjx_wrapper_shape_is_checked():
 
 def test_plane_cap_keeps_the_pieces_reaching_lowest():
   k = 4
-  settings = dataclasses.replace(LABEL_SETTINGS, max_plane_pairs=k)
-  tm, m = _model()
-  tmc = build_trial_model(bowl_asset(segments=8), POSE, settings=settings)
-  mc = collide.rounded_hulls(_put_model(tmc.check_model))
+  tm, m = _model(dynamics=True)
+  tmc, mc = _model(max_plane_pairs=k, dynamics=True)
   groups = mjx._src.collision_driver._geom_groups(mc)
   plane_mesh = [sum(len(groups[kk]) for kk in keys) for keys in collide._classes(mc, list(groups))
                 if sorted(int(t) for t in keys[0].types) == [0, 7]]

@@ -27,8 +27,9 @@ class TrialModel:
 
   mj_model.qpos0 is the static scene: object at rest, gripper parked at ``PARK_POS``, fingers open.
   ``check_model`` is the model whose contacts decide ``in_collision`` at placement: it has every
-  gripper pair. It is ``mj_model`` itself unless ``settings.palm_contacts`` is False (then the
-  dynamics model has no palm contacts, see TrialSettings).
+  gripper pair and no contact caps (``max_geom_pairs`` & co. would cut the very pairs a placement
+  check must see). It is ``mj_model`` itself unless ``settings.palm_contacts`` is False (then the
+  dynamics model has no palm contacts, see TrialSettings) or a cap is set.
   """
   mj_model: mujoco.MjModel
   check_model: mujoco.MjModel
@@ -138,8 +139,9 @@ def build_trial_model(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec
                      palm_contacts=settings.palm_contacts).compile()
   settings.apply(model)
   check = model
-  if not settings.palm_contacts:
-    check = trial_spec(asset, pose, gripper, settings, palm_contacts=True).compile()
+  uncapped = settings.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
+  if not settings.palm_contacts or uncapped != settings:  # the check sees every pair, uncut
+    check = trial_spec(asset, pose, gripper, uncapped, palm_contacts=True).compile()
     settings.apply(check)
   tm = _index(model, check, gripper, settings, pose)
   data = mujoco.MjData(model)
