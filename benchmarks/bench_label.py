@@ -59,6 +59,9 @@ def main() -> int:
   ap.add_argument("--cpu-grasps", type=int, default=0,
                   help="C timing sample per object (default: 100 per core, so pool start-up is amortised)")
   ap.add_argument("--objects", type=int, default=None, help="limit the number of objects")
+  ap.add_argument("--categories", nargs="*", default=None, help="only these categories")
+  ap.add_argument("--skip-label", action="store_true",
+                  help="time only the --extra configurations, not LABEL_SETTINGS itself")
   ap.add_argument("--out", default="benchmarks/results")
   ap.add_argument("--time-budget", type=float, default=480.0, help="stop adding objects after (s)")
   ap.add_argument("--extra", action="append", default=[],
@@ -79,9 +82,12 @@ def main() -> int:
   cores = os.cpu_count() or 1
   device_name = devices[0].device_kind.replace(" ", "_").lower()
   pose = ObjectPose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
-  objs, source = objects(args.objects, args.primitives)
+  objs, source = objects(None, args.primitives)
+  if args.categories:
+    objs = [o for o in objs if o[0] in args.categories]
+  objs = objs[:args.objects]
   print(f"{len(devices)} x {devices[0].device_kind}, {cores} CPU cores; objects: {source}", flush=True)
-  configs = [("label", LABEL_SETTINGS)] + [
+  configs = [("label", LABEL_SETTINGS)] * (not args.skip_label) + [
       (e, LABEL_SETTINGS.replace(**json.loads(e))) for e in args.extra]
   skipped = []
 
