@@ -244,3 +244,14 @@ def test_mjx_job_prepares_many_scenes_on_a_process_pool_with_the_same_labels(tmp
     x, y = read_shard(a)[0], read_shard(b)[0]
     for k in ("action", "label", "valid", "in_collision", "seed_index", "seeds"):
       np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+
+
+def test_a_settings_field_added_later_does_not_relabel_finished_shards():
+  from dggn_jax.sim.label import _same_settings
+  from dggn_jax.sim.settings import LABEL_SETTINGS
+  stored = LABEL_SETTINGS.to_dict()
+  del stored["max_plane_pairs"]  # a shard written before the field existed
+  assert _same_settings(stored, LABEL_SETTINGS)
+  assert not _same_settings(stored, LABEL_SETTINGS.replace(max_plane_pairs=2))
+  assert not _same_settings({**stored, "no_such_field": 1}, LABEL_SETTINGS)
+  assert not _same_settings(None, LABEL_SETTINGS)

@@ -57,10 +57,30 @@ def test_paper_recipe_is_the_paper_scale():
     ({"plan": {"planners": ["gradient"]}}, "planners"),
     ({"shape": {"stage": "outcome"}}, "stage"),
     ({"render": 3}, "table"),
+    ({"label": {"trial": {"max_geom_pair": 4}}}, "unknown .label. trial settings keys"),
+    ({"label": {"trial": {"max_geom_pairs": 0}}}, "max_geom_pairs"),
+    ({"label": {"trial": {"piece_bins": [13]}}}, "piece_bins itself"),
 ])
 def test_bad_recipes_fail_at_load_time(raw, match):
   with pytest.raises(ValueError, match=match):
     recipe_from_dict(raw, "bad.toml")
+
+
+def test_trial_settings_over_the_preset_and_old_workdirs_still_resume(tmp_path):
+  from dggn_jax.sim.settings import LABEL_SETTINGS
+  r = recipe_from_dict({"label": {"piece_bins": [13, 19], "trial": {"max_geom_pairs": 4, "max_plane_pairs": 2}}},
+                       "caps.toml")
+  assert r.trial_settings("label") == LABEL_SETTINGS.replace(piece_bins=(13, 19), max_geom_pairs=4, max_plane_pairs=2)
+  assert r.trial_settings("eval_label") == LABEL_SETTINGS
+  # a workdir whose recipe.json predates the [label] trial table resumes while the table is empty
+  plain = recipe_from_dict({}, "plain.toml")
+  pipeline.Pipeline(plain, tmp_path, progress=False)
+  stored = json.loads((tmp_path / "recipe.json").read_text())
+  del stored["label"]["trial"], stored["eval_label"]["trial"]
+  (tmp_path / "recipe.json").write_text(json.dumps(stored))
+  pipeline.Pipeline(plain, tmp_path, progress=False)
+  with pytest.raises(ValueError, match="another \\[label\\] section"):
+    pipeline.Pipeline(r, tmp_path, progress=False)
 
 
 def test_overrides():

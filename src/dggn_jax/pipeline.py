@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from dggn_jax.io import atomic_write_json, read_json
-from dggn_jax.recipe import Recipe
+from dggn_jax.recipe import Recipe, _asdict
 
 STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
           "evaluate", "plan", "report")
@@ -61,7 +61,10 @@ class Pipeline:
     if path.exists():
       old = read_json(path)
       for k in ("objects", "render", "label", "eval_label"):
-        if old.get(k) != mine[k]:
+        # a field newer than the stored recipe counts as equal while it holds its default
+        default = json.loads(json.dumps(_asdict(type(getattr(self.recipe, k))())))
+        theirs = {**{f: v for f, v in default.items() if f not in (old.get(k) or {})}, **(old.get(k) or {})}
+        if theirs != mine[k]:
           raise ValueError(f"{self.workdir} was made with another [{k}] section ({old.get(k)} vs "
                            f"{mine[k]}); use a new --workdir for this recipe")
     atomic_write_json(path, mine)

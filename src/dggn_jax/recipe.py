@@ -2,7 +2,8 @@
 
     [objects]    set = "quickstart" | "vr101" (a standard set), seed; or path = an existing set dir
     [render]     scenes_per_object, image_size, seed, workers (0 = all cores), backend
-    [label]      seed, settings ("label" | "reference") and LabelJob fields (train/val grasps)
+    [label]      seed, settings ("label" | "reference"), piece_bins, trial (TrialSettings fields over
+                 the preset, e.g. trial = { max_geom_pairs = 4 }) and job (LabelJob fields)
     [eval_label] the same for the test split's balanced evaluation sets (balanced = true)
     [model]      ModelConfig fields (one config builds DGGN and the baseline)
     [shape] [outcome] [baseline]   TrainConfig fields of the three training runs
@@ -51,6 +52,7 @@ class LabelSection:
   settings: str = "label"  # "label" (the fast preset) or "reference"
   job: dict = dataclasses.field(default_factory=dict)  # LabelJob fields
   piece_bins: tuple[int, ...] = ()  # TrialSettings.piece_bins: MJX compile sharing across objects
+  trial: dict = dataclasses.field(default_factory=dict)  # other TrialSettings fields over the preset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,8 +113,14 @@ class Recipe:
     presets = {"label": LABEL_SETTINGS, "reference": REFERENCE_SETTINGS}
     if name not in presets:
       raise ValueError(f"[{which}] settings must be 'label' or 'reference', got {name!r}")
-    bins = tuple(getattr(self, which).piece_bins)
-    return presets[name].replace(piece_bins=bins) if bins else presets[name]
+    section = getattr(self, which)
+    changes = dict(section.trial)
+    if "piece_bins" in changes:
+      raise ValueError(f"[{which}] sets piece_bins itself, not in its trial table")
+    if section.piece_bins:
+      changes["piece_bins"] = tuple(section.piece_bins)
+    return configs.from_dict(type(presets[name]), {**presets[name].to_dict(), **changes},
+                             f"[{which}] trial settings")
 
 
 def _asdict(x):
@@ -188,6 +196,7 @@ def recipe_from_dict(raw: dict, source: str = "") -> Recipe:
     out[k] = configs.from_dict(TrainConfig, d, f"[{k}]")
   recipe = Recipe(**out)
   recipe.label_job("label"), recipe.label_job("eval_label")  # validate now, not hours later
+  recipe.trial_settings("label"), recipe.trial_settings("eval_label")
   recipe.trial_settings("label"), recipe.trial_settings("eval_label")
   if recipe.model.image_size != recipe.render.image_size:
     raise ValueError(f"[model] image_size {recipe.model.image_size} must equal [render] image_size "

@@ -276,8 +276,17 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
 
 def _same_config(meta: dict, settings: TrialSettings, gripper: GripperSpec, job: LabelJob,
                  seed: int) -> bool:
-  return (meta.get("settings") == settings.to_dict() and meta.get("gripper") == gripper.to_dict()
+  return (_same_settings(meta.get("settings"), settings) and meta.get("gripper") == gripper.to_dict()
           and meta.get("job") == job.to_dict() and meta.get("seed") == int(seed))
+
+
+def _same_settings(stored, settings: TrialSettings) -> bool:
+  """A shard's settings equal ``settings``; a field added since it was written counts at its
+  default (so a new knob does not relabel finished work)."""
+  try:
+    return isinstance(stored, dict) and TrialSettings.from_dict(stored) == settings
+  except (TypeError, ValueError):
+    return False
 
 
 def label_scenes(scenes: Sequence[Scene], out_dir, settings: TrialSettings = LABEL_SETTINGS,
