@@ -39,10 +39,14 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   if compile_cache:
     enable_compile_cache(Path(workdir) / "xla_cache")
   stages = list(stages or STAGES)
-  signal.signal(signal.SIGTERM, _terminated)  # `timeout` / a scheduler: the stage records its time
   t0 = time.perf_counter()
   pipe = Pipeline(recipe, workdir, progress=progress)
-  times = pipe.run(stages)
+  # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit
+  previous = signal.signal(signal.SIGTERM, _terminated)
+  try:
+    times = pipe.run(stages)
+  finally:
+    signal.signal(signal.SIGTERM, previous)
   total = time.perf_counter() - t0
   print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()) + f"; total {total:.0f} s")
   report = Path(workdir) / "report" / "report.md"
