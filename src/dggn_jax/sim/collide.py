@@ -19,7 +19,9 @@ MJX's ``collision`` and ``make_condim`` for the two below while a trial is built
   rows, and with them the solver's arithmetic, are the ones MJX would build. Tested: the same
   pairs, distances and frames as MJX's driver; the same labels;
 * ``max_geom_pairs`` (MJX's bounding-sphere broad phase) applies to a whole merged class: the N
-  nearest of all its pairs (MJX applies it per key, where a key here has one or two pairs).
+  nearest of all its pairs (MJX applies it per key, where a key here has one or two pairs);
+* ``TrialSettings.max_plane_pairs`` (ours, the model numeric ``PLANE_PAIRS``) does the same for a
+  plane's class: the N pieces whose bounding spheres reach lowest towards the plane.
 """
 
 from __future__ import annotations
