@@ -26,6 +26,7 @@ VARIANTS = {  # (close, lift, hold) seconds
     "(0.15, 0.25, 0.05)": (0.15, 0.25, 0.05),
     "(0.10, 0.20, 0.05)": (0.10, 0.20, 0.05),
 }
+PRESET = next(iter(VARIANTS))  # the labelling preset: every variant is compared with it
 
 
 def main(argv=None) -> int:
@@ -63,12 +64,12 @@ def main(argv=None) -> int:
       tm = build_trial_model(asset, pose, settings=base.replace(close_time=close, lift_time=lift, hold_time=hold))
       res = run_reference(tm, acts, processes=args.processes or None)  # (timing: pool start-up dominates)
       labels[v].append(res["success"])
-    print(f"{name}: {len(acts)} grasps, success {np.mean(labels[next(iter(VARIANTS))][-1]):.2f}", flush=True)
-  ref = np.concatenate(labels[next(iter(VARIANTS))])
+    print(f"{name}: {len(acts)} grasps, success {np.mean(labels[PRESET][-1]):.2f}", flush=True)
+  ref = np.concatenate(labels[PRESET])
   rows = []
   for v, (close, lift, hold) in VARIANTS.items():
     got = np.concatenate(labels[v])
-    per = {n: float(np.mean(a == b)) for n, a, b in zip(used, labels[v], labels[next(iter(VARIANTS))])}
+    per = {n: float(np.mean(a == b)) for n, a, b in zip(used, labels[v], labels[PRESET])}
     steps = int(round((close + lift + hold) / base.timestep))
     rows.append({"variant": v, "steps": steps, "agreement": float(np.mean(got == ref)),
                  "success_rate": float(np.mean(got)), "per_object": per})

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from dggn_jax.io import atomic_write_json, read_json
-from dggn_jax.recipe import Recipe, _asdict
+from dggn_jax.recipe import Recipe
 
 STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
           "evaluate", "plan", "report")
@@ -62,9 +62,8 @@ class Pipeline:
       old = read_json(path)
       for k in ("objects", "render", "label", "eval_label"):
         # a field newer than the stored recipe counts as equal while it holds its default
-        default = json.loads(json.dumps(_asdict(type(getattr(self.recipe, k))())))
-        theirs = {**{f: v for f, v in default.items() if f not in (old.get(k) or {})}, **(old.get(k) or {})}
-        if theirs != mine[k]:
+        default = json.loads(json.dumps(dataclasses.asdict(type(getattr(self.recipe, k))())))
+        if {**default, **(old.get(k) or {})} != mine[k]:
           raise ValueError(f"{self.workdir} was made with another [{k}] section ({old.get(k)} vs "
                            f"{mine[k]}); use a new --workdir for this recipe")
     atomic_write_json(path, mine)
@@ -76,14 +75,14 @@ class Pipeline:
     path = self.workdir / "stages.json"
     rec = read_json(path) if path.exists() else {}
     now = time.strftime("%Y-%m-%d %H:%M:%S")
-    calls = rec.get(stage, {}).get("calls", []) + [{"seconds": round(seconds, 2), "at": now,
-                                                    "completed": completed}]
+    prev = rec.get(stage, {})
+    calls = prev.get("calls", []) + [{"seconds": round(seconds, 2), "at": now, "completed": completed}]
     total = round(sum(c["seconds"] for c in calls), 2)
     if completed:
       rec[stage] = {**info, "seconds": round(seconds, 2), "finished": now, "calls": calls,
                     "seconds_all_calls": total}  # the wall time, not a stage's own "seconds" 
     else:
-      rec[stage] = dict(rec.get(stage, {}), calls=calls, seconds_all_calls=total)
+      rec[stage] = dict(prev, calls=calls, seconds_all_calls=total)
     atomic_write_json(path, rec)
 
   def run(self, stages=STAGES) -> dict:

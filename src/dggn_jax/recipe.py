@@ -197,7 +197,6 @@ def recipe_from_dict(raw: dict, source: str = "") -> Recipe:
   recipe = Recipe(**out)
   recipe.label_job("label"), recipe.label_job("eval_label")  # validate now, not hours later
   recipe.trial_settings("label"), recipe.trial_settings("eval_label")
-  recipe.trial_settings("label"), recipe.trial_settings("eval_label")
   if recipe.model.image_size != recipe.render.image_size:
     raise ValueError(f"[model] image_size {recipe.model.image_size} must equal [render] image_size "
                      f"{recipe.render.image_size}")

@@ -120,9 +120,11 @@ def _class_key(m, key):
   return ("merged", types, int(key.condim), tuple(sides))
 
 
-def _has_unmerged(m) -> bool:
-  """Height fields or SDFs in the model: MJX's own driver runs (and sizes the contacts)."""
-  return bool(set(int(t) for t in np.asarray(m.geom_type)) & _UNMERGED)
+def _mjx_driver_only(m) -> bool:
+  """MJX's own driver runs (and sizes the contacts): a model with height fields or SDFs, or with
+  ``max_contact_points`` set."""
+  return (_driver._numeric(m, "max_contact_points") > -1
+          or bool(set(int(t) for t in np.asarray(m.geom_type)) & _UNMERGED))
 
 
 def _classes(m, keys) -> list[list]:
@@ -161,7 +163,7 @@ def _gaps(m, d, keys, geom):
 
 def make_condim(m, impl=None) -> np.ndarray:
   """Contact dims as ``collision`` below emits them (MJX's ``make_condim`` for merged classes)."""
-  if _driver._numeric(m, "max_contact_points") > -1 or _has_unmerged(m):
+  if _mjx_driver_only(m):
     return _ORIGINAL_CONDIM(m) if impl is None else _ORIGINAL_CONDIM(m, impl)
   if m.opt.disableflags & _driver.DisableBit.CONTACT:
     return np.empty(0, dtype=int)
@@ -222,7 +224,7 @@ def _repeat(contact, ncon: int):
 
 def collision(m, d):
   """MJX's ``collision_driver.collision`` with mesh groups merged (see the module docstring)."""
-  if _driver._numeric(m, "max_contact_points") > -1 or _has_unmerged(m):
+  if _mjx_driver_only(m):
     return _ORIGINAL(m, d)
   if d._impl.ncon == 0:
     return d
