@@ -186,7 +186,7 @@ def make_fns(grid, height, width, samples, impl, depth_mode="blend"):
 
 
 @contextlib.contextmanager
-def kernel_variant(width=None, block_rays=None, num_warps=None, pallas_bwd=False):
+def kernel_variant(width=None, block_rays=None, num_warps=None, corners=None, pallas_bwd=False):
   """Trace project(impl="pallas") with another kernel configuration / the Pallas backward."""
   from dggn_jax import projector
   from dggn_jax import projector_pallas as pp
@@ -196,6 +196,8 @@ def kernel_variant(width=None, block_rays=None, num_warps=None, pallas_bwd=False
     kw["block_rays"] = block_rays
   if num_warps is not None:
     kw["num_warps"] = num_warps
+  if corners is not None:
+    kw["corners"] = corners
   pp.march = functools.partial(orig_march, image_width=width, **kw)
   if pallas_bwd:
     projector._scatter_one_sample = pp.scatter_one_sample
@@ -332,6 +334,7 @@ def _gpu_variants(name, cfg, outs, result, args, grid, occ, view, proj, wd, wm, 
                   reps, work, torch_res):
   """Kernel sweep, tuned variants and the correctness checks of one view configuration (GPU)."""
   import jax
+  from dggn_jax import projector_pallas as pp
   (xd, xm), (xl, xg) = outs["xla"]
   tfile = os.path.join(work, f"{name}_torch_out.npz")
   z = None
@@ -349,23 +352,32 @@ def _gpu_variants(name, cfg, outs, result, args, grid, occ, view, proj, wd, wm, 
   if name == "global":
     sweep = []
     options = [(128, 4), (256, 4), (256, 8), (512, 8)] if not args.no_sweep else [(256, 4)]
-    for tiles in (False, True):
-      for block, warps in options:
-        fwd, _ = make_fns(grid, H, W, D, "pallas")
-        var = functools.partial(kernel_variant, width=W if tiles else None, block_rays=block,
-                                num_warps=warps)
-        t, _ = time_jax(fwd, (occ, view, proj), args.warmup, reps, before_lower=var)
-        sweep.append({"tiles": tiles, "block_rays": block, "num_warps": warps, **t})
-        _log(f"[sweep] tiles={tiles} block={block} warps={warps}: {t['median_ms']:.3f} ms")
+    for corners in pp.CORNERS:
+      for tiles in (False, True):
+        for block, warps in options:
+          fwd, _ = make_fns(grid, H, W, D, "pallas")
+          var = functools.partial(kernel_variant, width=W if tiles else None, block_rays=block,
+                                  num_warps=warps, corners=corners)
+          key = {"corners": corners, "tiles": tiles, "block_rays": block, "num_warps": warps}
+          try:
+            t, (sd, sm) = time_jax(fwd, (occ, view, proj), args.warmup, reps, before_lower=var)
+          except Exception as e:  # a configuration the Triton lowering rejects: say so, go on
+            sweep.append({**key, "error": f"{type(e).__name__}: {str(e)[:300]}"})
+            _log(f"[sweep] {key}: failed ({type(e).__name__})")
+            continue
+          t["depth_blend_max_abs_vs_xla"] = maxdiff(sd, xd)
+          t["mask_max_abs_vs_xla"] = maxdiff(sm, xm)
+          sweep.append({**key, **t})
+          _log(f"[sweep] {key}: {t['median_ms']:.3f} ms")
     result["sweep_global_fwd"] = sweep
-    best = min(sweep, key=lambda s: s["median_ms"])
-    result["best_kernel_config"] = {k: best[k] for k in ("tiles", "block_rays", "num_warps")}
+    best = min((s for s in sweep if "error" not in s), key=lambda s: s["median_ms"])
+    result["best_kernel_config"] = {k: best[k] for k in ("corners", "tiles", "block_rays", "num_warps")}
   bc = result["best_kernel_config"]
   for label, pbwd in (("pallas_tuned", False), ("pallas_tuned_pbwd", True)):
     fwd, fwdbwd = make_fns(grid, H, W, D, "pallas")
     var = functools.partial(kernel_variant, width=W if bc["tiles"] else None,
                             block_rays=bc["block_rays"], num_warps=bc["num_warps"],
-                            pallas_bwd=pbwd)
+                            corners=bc.get("corners"), pallas_bwd=pbwd)
     entry = {}
     if not pbwd:
       entry["fwd"], _ = time_jax(fwd, (occ, view, proj), args.warmup, reps, before_lower=var)

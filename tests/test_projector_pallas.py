@@ -86,6 +86,10 @@ def _assert_march_equal(got, want):
     (True, dict(block_rays=128)),  # one program; a binary grid has many near-ties
     (False, dict(block_rays=32, image_width=8)),  # 4 x 8 pixel tiles
     (True, dict(block_rays=32, image_width=8)),
+    (False, dict(block_rays=32, corners="packed")),  # the per-cell corner table
+    (True, dict(block_rays=32, image_width=8, corners="packed")),
+    (False, dict(block_rays=32, corners="packed_vec")),  # one (rays, 8) load, summed by reduction
+    (True, dict(block_rays=32, image_width=8, corners="packed_vec")),
 ])
 def test_march_matches_xla(binary, layout):
   occ = _occupancy(1, binary)
@@ -95,6 +99,16 @@ def test_march_matches_xla(binary, layout):
   want = _reference_views(occ, *rays)
   _assert_march_equal(march(*rays), want)
   assert np.sum(np.asarray(want.mask) > 0) > 0  # the cameras do see the grid
+
+
+def test_pack_cells_holds_each_cells_corners():
+  occ = _occupancy(3)
+  R, C = GRID.resolution, GRID.resolution + 1
+  table = np.asarray(pp._pack_cells(occ)).reshape(C, C, C, 8)
+  padded = np.pad(np.asarray(occ), 1)
+  for cell in [(0, 0, 0), (3, 7, 1), (R, R, R), (R, 0, 5)]:
+    for k, (_, dx, dy, dz) in enumerate(pp._corner_terms(pp._geo(GRID))):
+      assert table[cell][k] == padded[cell[0] + dx, cell[1] + dy, cell[2] + dz]
 
 
 def test_march_skips_rays_that_miss():
@@ -198,6 +212,8 @@ def test_errors():
     pp.march(occ, GRID, origin, dirs, depths, far, block_rays=48)
   with pytest.raises(ValueError, match="image_width"):
     pp.march(occ, GRID, origin, dirs, depths, far, image_width=7)
+  with pytest.raises(ValueError, match="corners must be one of"):
+    pp.march(occ, GRID, origin, dirs, depths, far, corners="texture")
   with pytest.raises(ValueError, match="one entry per ray"):
     pp.scatter_one_sample(GRID.resolution, GRID, origin, dirs, depths,
                           jnp.zeros((3,), jnp.int32), jnp.zeros((3,), jnp.float32))

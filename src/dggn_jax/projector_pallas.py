@@ -62,6 +62,8 @@ _FAR_AWAY = 3.0e38
 DEFAULT_BLOCK_RAYS = 256
 DEFAULT_NUM_WARPS = 4
 DEFAULT_TILE_WIDTH = 8
+CORNERS = ("grid", "packed", "packed_vec")
+DEFAULT_CORNERS = "grid"
 _MIN_TILE_RAYS = 32
 
 
@@ -143,8 +145,12 @@ def _coords(o, v, d, geo: _Geo):
   return [((o[c] + d * v[c]) - geo.lower[c]) * geo.inv_size[c] - 0.5 for c in range(3)]
 
 
-def _corners(u, geo: _Geo):
-  """Base flat index into the padded grid, inside flag and per-axis (w0, w1) weights of coords u."""
+def _corners(u, geo: _Geo, corners: str = "grid"):
+  """Base flat index, inside flag and per-axis (w0, w1) weights of coords u.
+
+  The index is into the padded grid for ``corners="grid"``, and the cell index (times 8: the
+  first of the cell's 8 corner values) into ``_pack_cells``' table otherwise.
+  """
   R = geo.resolution
   P = R + 2
   inside = (u[0] > -1.0) & (u[0] < R) & (u[1] > -1.0) & (u[1] < R) & (u[2] > -1.0) & (u[2] < R)
@@ -155,14 +161,50 @@ def _corners(u, geo: _Geo):
     f = u[c] - i0f
     i0.append(i0f.astype(jnp.int32) + 1)
     w.append((1.0 - f, f))
-  base = (i0[0] * P + i0[1]) * P + i0[2]
-  return base, inside, w
+  if corners == "grid":
+    return (i0[0] * P + i0[1]) * P + i0[2], inside, w
+  C = P - 1  # cells per axis: i0 + 1 lies in [0, R]
+  return ((i0[0] * C + i0[1]) * C + i0[2]) * 8, inside, w
 
 
 def _corner_terms(geo: _Geo):
   """(flat offset, dx, dy, dz) of the 8 corners, in ``projector._corners``' order."""
   P = geo.resolution + 2
   return [((dx * P + dy) * P + dz, dx, dy, dz) for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
+
+
+def _pack_cells(occupancy):
+  """Per-cell table ((R + 1)^3 * 8,): each cell's 8 trilinear corners of the zero-padded grid,
+  contiguous and in ``_corner_terms``' order, so a sample reads one 32-byte run instead of 4
+  cache lines. Costs 8x the grid's memory (1.2 MB per 32^3 volume)."""
+  padded = jnp.pad(occupancy, 1)
+  C = padded.shape[0] - 1
+  cells = [padded[dx:dx + C, dy:dy + C, dz:dz + C] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]
+  return jnp.stack(cells, axis=-1).reshape(-1)
+
+
+def _sample_occupancy(table_ref, base, inside, w, geo: _Geo, corners: str):
+  """Trilinear U of one sample per ray: the 8 corner terms summed in corner order.
+
+  "grid" and "packed" add the terms one by one (bit-identical to ``projector._corners``);
+  "packed_vec" loads the cell's 8 values as one (..., 8) block and sums them with a reduction
+  (same terms, another summation order: equal to float rounding).
+  """
+  if corners == "packed_vec":
+    k = lax.broadcasted_iota(jnp.int32, base.shape + (8,), base.ndim)
+    occ = plgpu.load(table_ref.at[base[..., None] + k], mask=inside[..., None], other=0.0)
+
+    def axis_weight(c, bit):
+      return jnp.where(bit == 1, w[c][1][..., None], w[c][0][..., None])
+
+    wk = (axis_weight(0, (k >> 2) & 1) * axis_weight(1, (k >> 1) & 1)) * axis_weight(2, k & 1)
+    return jnp.sum(occ * wk, axis=-1)
+  u = None
+  for j, (off, dx, dy, dz) in enumerate(_corner_terms(geo)):
+    occ = plgpu.load(table_ref.at[base + (off if corners == "grid" else j)], mask=inside, other=0.0)
+    t = occ * ((w[0][dx] * w[1][dy]) * w[2][dz])
+    u = t if u is None else u + t
+  return u
 
 
 def _box_interval(o, v, geo: _Geo):
@@ -185,7 +227,8 @@ def _box_interval(o, v, geo: _Geo):
 
 
 def _march_kernel(origin_ref, dirs_ref, depths_ref, far_ref, occ_ref, mask_ref, marg_ref, hard_ref,
-                  blend_ref, barg_ref, *, layout: _Layout, geo: _Geo, num_samples: int):
+                  blend_ref, barg_ref, *, layout: _Layout, geo: _Geo, num_samples: int,
+                  corners: str):
   n = _ray_ids(layout)
   o = [origin_ref[c] for c in range(3)]
   v = [dirs_ref[n * 3 + c] for c in range(3)]
@@ -193,18 +236,13 @@ def _march_kernel(origin_ref, dirs_ref, depths_ref, far_ref, occ_ref, mask_ref, 
   enter, exit_ = _box_interval(o, v, geo)
   lo = _reduce_all(enter, jnp.min)
   hi = _reduce_all(exit_, jnp.max)
-  terms = _corner_terms(geo)
 
   def sample(l, carry):
     d = depths_ref[l]
 
     def visit(carry):
-      base, inside, w = _corners(_coords(o, v, d, geo), geo)
-      u = None
-      for off, dx, dy, dz in terms:
-        occ = plgpu.load(occ_ref.at[base + off], mask=inside, other=0.0)
-        t = occ * ((w[0][dx] * w[1][dy]) * w[2][dz])
-        u = t if u is None else u + t
+      base, inside, w = _corners(_coords(o, v, d, geo), geo, corners)
+      u = _sample_occupancy(occ_ref, base, inside, w, geo, corners)
       return projector.fold_sample(carry, l, d, u, far)
 
     return lax.cond((d >= lo) & (d <= hi), visit, lambda c: c, carry)
@@ -246,14 +284,16 @@ def _prepare(grid, origin, dirs, depths, layout):
 
 def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width: int | None = None,
           block_rays: int = DEFAULT_BLOCK_RAYS, num_warps: int = DEFAULT_NUM_WARPS,
-          interpret: bool | None = None) -> projector._March:
+          corners: str = DEFAULT_CORNERS, interpret: bool | None = None) -> projector._March:
   """Fused ray march with exactly ``projector._march_xla``'s semantics.
 
   occupancy: (R, R, R) world-frame grid described by ``grid``. origin: (3,) camera centre.
   dirs: (N, 3) ray directions at unit depth. depths: (D,) sample depths. far: () Z_far.
   image_width: if given (N = H * W), programs take pixel tiles instead of runs of a row (faster on
-  GPU, same outputs). block_rays: rays per program (power of two). interpret: run the Pallas
-  interpreter (default: only on a CPU backend).
+  GPU, same outputs). block_rays: rays per program (power of two). corners: where the 8 trilinear
+  corners are read from (``CORNERS``): "grid" the padded grid, "packed" a per-cell table of 8
+  contiguous values (same bits), "packed_vec" that table read as one block (equal to rounding).
+  interpret: run the Pallas interpreter (default: only on a CPU backend).
   Returns projector._March of (N,) arrays.
   """
   if not isinstance(grid, VoxelGrid):
@@ -267,14 +307,17 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
   if layout is None:
     _check("dirs", dirs, 2, 3)
     raise ValueError("dirs must hold at least one ray")
+  if corners not in CORNERS:
+    raise ValueError(f"corners must be one of {CORNERS}, got {corners!r}")
   origin, dirs_flat, depths = _prepare(grid, origin, dirs, depths, layout)
   geo = _geo(grid)
-  occ_flat = projector._pad_flat(jnp.asarray(occupancy, jnp.float32))
+  occupancy = jnp.asarray(occupancy, jnp.float32)
+  table = projector._pad_flat(occupancy) if corners == "grid" else _pack_cells(occupancy)
   far = jnp.reshape(jnp.asarray(far, jnp.float32), (1,))
   f32 = jax.ShapeDtypeStruct((layout.padded,), jnp.float32)
   i32 = jax.ShapeDtypeStruct((layout.padded,), jnp.int32)
   kernel = functools.partial(_march_kernel, layout=layout, geo=geo,
-                             num_samples=int(depths.shape[0]))
+                             num_samples=int(depths.shape[0]), corners=corners)
   out = pl.pallas_call(
       kernel,
       out_shape=(f32, i32, f32, f32, i32),
@@ -282,7 +325,7 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
       interpret=_use_interpret(interpret),
       compiler_params=plgpu.CompilerParams(num_warps=int(num_warps), num_stages=1),
       name="dggn_march",
-  )(origin, dirs_flat, depths, far, occ_flat)
+  )(origin, dirs_flat, depths, far, table)
   return projector._March(*(x[:n] for x in out))
 
 
