@@ -55,6 +55,9 @@ def main() -> int:
   ap.add_argument("--batch", type=int, default=8192)
   ap.add_argument("--primitives", action="store_true", help="hand-built convex objects, not a set")
   ap.add_argument("--repeats", type=int, default=3)
+  ap.add_argument("--grasps", type=int, default=0,
+                  help="grasps per timed call (default: one batch); early_exit needs several batches "
+                       "to gain (it packs the undecided grasps of all of them into fewer batches)")
   ap.add_argument("--agree", type=int, default=600, help="grasps per object for the agreement check")
   ap.add_argument("--cpu-grasps", type=int, default=0,
                   help="C timing sample per object (default: 100 per core, so pool start-up is amortised)")
@@ -127,9 +130,10 @@ def main() -> int:
       continue
     print(f"{config} {category}: {len(seeds)} seeds, {len(asset.pieces)} pieces; compiling ...",
           flush=True)
-    per = math.ceil(args.batch / len(seeds))
+    timed = args.grasps or args.batch
+    per = math.ceil(timed / len(seeds))
     actions, _ = perturb(seeds, per, rng)
-    actions = actions[:args.batch].astype(np.float32)
+    actions = actions[:timed].astype(np.float32)
     labeller = BatchLabeller(make_mjx_trial(tm), args.batch, devices)
     t0 = time.perf_counter()
     res = labeller(actions)
@@ -139,9 +143,10 @@ def main() -> int:
       t0 = time.perf_counter()
       res = labeller(actions)
       times.append(time.perf_counter() - t0)
-    mjx_rate = args.batch / statistics.median(times)
-    print(f"{config} {category}: compile+first batch {compile_s:.1f} s, MJX {mjx_rate:.0f} grasps/s "
-          f"at batch {args.batch}; C MuJoCo reference and agreement next ...", flush=True)
+    mjx_rate = timed / statistics.median(times)
+    phases = labeller._staged.log[-1]["simulated"] if labeller._staged else None  # early_exit
+    print(f"{config} {category}: compile+first call {compile_s:.1f} s, MJX {mjx_rate:.1f} grasps/s "
+          f"({timed} grasps at batch {args.batch}); C MuJoCo reference and agreement next ...", flush=True)
 
     half = max(1, args.agree // 2)
     near, _ = perturb(seeds, math.ceil(half / len(seeds)), rng, pos_std=0.01, rot_std=math.radians(5))
@@ -159,8 +164,8 @@ def main() -> int:
     agree_c = c_fast["success"][:len(sample)] == ref["success"] if n_cpu >= len(sample) else None
     row = {
         "config": config, "settings": settings.to_dict(), "category": category, "object": asset.name, "pieces": len(asset.pieces),
-        "piece_vertices": [len(p) for p in asset.pieces], "batch": args.batch,
-        "mjx_compile_s": compile_s, "mjx_run_s": times, "mjx_grasps_per_s": mjx_rate,
+        "piece_vertices": [len(p) for p in asset.pieces], "batch": args.batch, "timed_grasps": timed,
+        "mjx_compile_s": compile_s, "mjx_grasps_per_phase": phases, "mjx_run_s": times, "mjx_grasps_per_s": mjx_rate,
         "mjx_success_rate": float(np.mean(res["success"])),
         "mjx_invalid_rate": float(1 - np.mean(res["valid"])),
         "mjx_in_collision_rate": float(np.mean(res["in_collision"])),

@@ -15,7 +15,9 @@ from dggn_jax.sim.primitives import box_asset, cylinder_asset
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.trial import make_mjx_trial
 
-from test_sim import BATCH, SETTINGS  # one compiled per-scene trial serves both files
+from dggn_jax.sim.reference import reference_trials
+
+from test_sim import BATCH, BOX, SETTINGS, box_trials  # noqa: F401 (a fixture) - one compiled per-scene trial serves both files
 
 POSE = ObjectPose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
 
@@ -139,3 +141,31 @@ def test_filler_pieces_make_one_structure_and_change_no_label(scenes):
   np.testing.assert_array_equal(out["success"], BatchLabeller(ma, BATCH)(acts)["success"])
   with pytest.raises(ValueError, match="piece_bins"):
     SETTINGS.replace(piece_bins=(12, 8))
+
+
+def test_early_exit_drops_decided_trials_and_keeps_the_labels(box_trials, scenes):
+  """TrialSettings.early_exit, two scenes packed 8 grasps a row: placement for all, close for the
+  poses not in collision, lift for the grasps whose pads both touch: the labels of the full
+  trial (MJX and C alike), and every lifted grasp's fields equal the full trial's."""
+  tm, actions, full_a, ref_a = box_trials
+  _, mb, acts_b = scenes[1]
+  exiting = SETTINGS.replace(early_exit=True)
+  ma_e = make_mjx_trial(build_trial_model(BOX, POSE, settings=exiting))
+  mb_e = make_mjx_trial(build_trial_model(box_asset(size=(0.04, 0.06, 0.10), name="box2"), POSE,
+                                          settings=exiting))
+  labeller = MultiSceneLabeller(row_size=8, rows_per_call=3)
+  out = labeller([ma_e, mb_e], [actions, acts_b])
+  full = [full_a, BatchLabeller(mb, BATCH)(acts_b)]
+  for o, f in zip(out, full):
+    np.testing.assert_array_equal(o["success"], f["success"])
+    np.testing.assert_array_equal(o["in_collision"], f["in_collision"])
+    np.testing.assert_array_equal(o["held"] & ~f["held"], False)  # held only where it was held
+    # other batch shapes round differently, and 200 contact steps amplify it (seen: 0.3 mm)
+    np.testing.assert_allclose(o["object_rise"][o["held"]], f["object_rise"][o["held"]], atol=1e-3)
+  sim = labeller.log[-1]["simulated"]
+  assert sim["placement"] == len(actions) + len(acts_b)
+  assert 0 < sim["lift"] < sim["close"] < sim["placement"]  # both cuts happened
+  assert sum(int(o["success"].sum()) for o in out) > 0
+  # C MuJoCo with the same settings stops the same trials and gives the full reference's labels.
+  c_e = reference_trials(build_trial_model(BOX, POSE, settings=exiting), actions)
+  np.testing.assert_array_equal(c_e["success"], ref_a["success"])

@@ -102,7 +102,9 @@ class BatchLabeller:
   """Labels actions (N, 6) of one trial model in fixed-size batches sharded over ``devices``.
 
   Every call uses the same batch shape (the last batch is padded with copies of the first action
-  and the padding dropped), so one compilation serves a whole scene.
+  and the padding dropped), so one compilation serves a whole scene. A trial made with
+  ``TrialSettings.early_exit`` runs phase by phase (``multi.MultiSceneLabeller`` with one row of
+  ``batch_size`` grasps per call), each phase's batches holding only the undecided grasps.
   """
 
   def __init__(self, mjx_trial, batch_size: int, devices: Sequence[jax.Device] | None = None):
@@ -110,13 +112,16 @@ class BatchLabeller:
     if batch_size % len(devices):
       raise ValueError(f"batch_size {batch_size} must be a multiple of the {len(devices)} devices")
     self._fn, self.batch_sharding, replicated = _batched_trial(devices)
-    self.mjx_trial = jax.device_put(mjx_trial, replicated)
     self.batch_size = int(batch_size)
+    self._staged = MultiSceneLabeller(self.batch_size, 1, devices) if mjx_trial.early_exit else None
+    self.mjx_trial = mjx_trial if self._staged else jax.device_put(mjx_trial, replicated)
 
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
     actions = np.asarray(actions, np.float32)
     if actions.ndim != 2 or actions.shape[1] != 6:
       raise ValueError(f"actions must be (N, 6), got {actions.shape}")
+    if self._staged is not None:
+      return self._staged([self.mjx_trial], [actions])[0]
     out: list[TrialResult] = []
     for i in range(0, len(actions), self.batch_size):
       chunk = actions[i:i + self.batch_size]

@@ -36,9 +36,57 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from dggn_jax.sim.collide import hull_size, hulls, pad_hull, round_up, with_hulls
-from dggn_jax.sim.trial import MjxTrial, TrialResult, trial
+from dggn_jax.sim.trial import (MjxTrial, TrialResult, TrialState, close_phase, lift_phase, placement,
+                                trial)
 
 RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(TrialResult))
+STATE_FIELDS = tuple(f.name for f in dataclasses.fields(TrialState))
+
+
+def _fields(x) -> dict:
+  return {f.name: getattr(x, f.name) for f in dataclasses.fields(x)}
+
+
+# Per-grasp functions of (trial, inputs dict) -> outputs dict, one per phase (see _staged).
+PHASES = {
+    "trial": lambda mt, x: _fields(trial(mt, x["action"])),
+    "placement": lambda mt, x: dict(zip(("finite", "in_collision"), placement(mt, x["action"]))),
+    "close": lambda mt, x: (lambda st, engaged: {**_fields(st), "engaged": engaged})(
+        *close_phase(mt, x["action"])),
+    "lift": lambda mt, x: dict(zip(("ok", "held", "rise"), lift_phase(
+        mt, x["action"], TrialState(**{k: x[k] for k in STATE_FIELDS})))),
+}
+
+
+def _empty_results() -> dict:
+  return {k: np.zeros(0, np.float32 if k == "object_rise" else bool) for k in RESULT_FIELDS}
+
+
+def _staged(run, actions: list[np.ndarray], min_object_rise: float) -> list[dict]:
+  """Per scene, the results of the full trial with decided trials dropped between phases
+  (``TrialSettings.early_exit``): ``run(phase, inputs per scene)`` runs one phase of ``PHASES``
+  on each scene's inputs. Placement for all; close for the finite poses not in collision; lift
+  for the closed grasps whose pads both touch the object and whose states stayed finite."""
+  placed = run("placement", [{"action": a} for a in actions])
+  free = [p["finite"] & ~p["in_collision"] for p in placed]
+  closed = run("close", [{"action": a[f]} for a, f in zip(actions, free)])
+  go = [c["engaged"] & c["ok"] for c in closed]
+  lifted = run("lift", [{"action": a[f][g], **{k: c[k][g] for k in STATE_FIELDS}}
+                        for a, f, c, g in zip(actions, free, closed, go)])
+  out = []
+  for a, p, f, c, g, lf in zip(actions, placed, free, closed, go, lifted):
+    r = {"valid": p["finite"].copy(), "in_collision": p["in_collision"].copy(),
+         "held": np.zeros(len(a), bool), "object_rise": np.zeros(len(a), np.float32)}
+    i_free = np.flatnonzero(f)
+    r["valid"][i_free] = c["ok"]
+    i_lift = i_free[g]
+    ok = lf["ok"]
+    r["valid"][i_lift] = ok
+    r["held"][i_lift] = lf["held"] & ok
+    r["object_rise"][i_lift] = np.where(ok, lf["rise"], 0.0)
+    r["success"] = r["valid"] & ~r["in_collision"] & r["held"] & (r["object_rise"] >= min_object_rise)
+    out.append(r)
+  return out
 
 
 def _models(mt: MjxTrial) -> tuple:
@@ -123,13 +171,17 @@ def group_by_structure(trials: Sequence[MjxTrial]) -> list[list[int]]:
 
 
 @functools.lru_cache(maxsize=None)
-def _rows_fn(devices: tuple):
+def _shardings(devices: tuple):
   mesh = Mesh(np.array(devices), ("data",))
-  replicated = NamedSharding(mesh, PartitionSpec())
-  grasps = NamedSharding(mesh, PartitionSpec(None, "data"))
-  fn = jax.jit(jax.vmap(jax.vmap(trial, in_axes=(None, 0)), in_axes=(0, 0)),
-               in_shardings=(replicated, grasps), out_shardings=grasps)
-  return fn, replicated, grasps
+  return NamedSharding(mesh, PartitionSpec()), NamedSharding(mesh, PartitionSpec(None, "data"))
+
+
+@functools.lru_cache(maxsize=None)
+def _rows_fn(devices: tuple, phase: str = "trial"):
+  """jit(vmap over rows (model, inputs) of vmap over a row's grasps (inputs)) of a phase."""
+  replicated, grasps = _shardings(devices)
+  return jax.jit(jax.vmap(jax.vmap(PHASES[phase], in_axes=(None, 0)), in_axes=(0, 0)),
+                 in_shardings=(replicated, grasps), out_shardings=grasps)
 
 
 class MultiSceneLabeller:
@@ -138,7 +190,9 @@ class MultiSceneLabeller:
   ``rows_per_call * row_size`` grasps per call; ``row_size`` must be a multiple of the device count
   (a row's grasps are spread over the devices). A scene of N grasps takes ceil(N / row_size) rows,
   its last row padded with copies of its first grasp (dropped from the results). The results do
-  not depend on the packing: every trial is independent.
+  not depend on the packing: every trial is independent. Trials made with
+  ``TrialSettings.early_exit`` run phase by phase, each phase's calls holding only the grasps
+  still undecided (``_staged``).
   """
 
   def __init__(self, row_size: int = 128, rows_per_call: int = 64,
@@ -149,7 +203,7 @@ class MultiSceneLabeller:
     if row_size % len(self.devices):
       raise ValueError(f"row_size {row_size} must be a multiple of the {len(self.devices)} devices")
     self.row_size, self.rows_per_call = int(row_size), int(rows_per_call)
-    self._fn, self._replicated, self._grasps = _rows_fn(self.devices)
+    self._replicated, self._grasps = _shardings(self.devices)
     self.calls = 0
     self.programs: set = set()  # (structure key, hull sizes) run: one compiled program each
     self.log: list[dict] = []  # per group: scenes, grasps, calls, seconds, first call's seconds
@@ -177,7 +231,7 @@ class MultiSceneLabeller:
       todo = [i for i in group if len(acts[i])]
       for i in group:
         if not len(acts[i]):
-          results[i] = {k: np.zeros(0, np.float32 if k == "object_rise" else bool) for k in RESULT_FIELDS}
+          results[i] = _empty_results()
       if todo:
         for i, res in zip(todo, self._group([trials[i] for i in todo], [acts[i] for i in todo])):
           results[i] = res
@@ -194,38 +248,60 @@ class MultiSceneLabeller:
     padded = pad_hulls(trials, targets)
     stacked = jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *padded),
                              self._replicated)
+    timing = {"calls": 0, "first": None, "t0": t0, "grasps": {}}
+    run = functools.partial(self._rows, stacked, timing)
+    if trials[0].early_exit:
+      per_scene = _staged(run, acts, trials[0].min_object_rise)
+    else:
+      per_scene = [{k: r[k] for k in RESULT_FIELDS} for r in run("trial", [{"action": a} for a in acts])]
+    self.log.append({"scenes": len(acts), "grasps": int(sum(len(a) for a in acts)),
+                     "calls": timing["calls"], "simulated": timing["grasps"],
+                     "new_program": new_program, "seconds": round(time.perf_counter() - t0, 3),
+                     "first_call_s": None if timing["first"] is None else round(timing["first"], 3)})
+    return per_scene
+
+  def _rows(self, stacked, timing: dict, phase: str, inputs: list[dict]) -> list[dict]:
+    """Run ``PHASES[phase]`` on each scene's inputs (dicts of (N_k, ...) arrays): rows of
+    ``row_size`` grasps of one scene (the last padded with copies of its first grasp), calls of
+    ``rows_per_call`` rows (the last padded with copies of its first row); per scene, the outputs."""
     g = self.row_size
-    rows_scene, rows_actions = [], []
-    for k, a in enumerate(acts):
-      for s in range(0, len(a), g):
-        chunk = a[s:s + g]
-        if len(chunk) < g:
-          chunk = np.concatenate([chunk, np.repeat(chunk[:1], g - len(chunk), 0)])
+    rows_scene, rows_inputs = [], []
+    for k, x in enumerate(inputs):
+      n = len(x["action"])
+      for s in range(0, n, g):
+        chunk = {name: v[s:s + g] for name, v in x.items()}
+        if n - s < g:
+          chunk = {name: np.concatenate([v, np.repeat(v[:1], g - len(v), 0)]) for name, v in chunk.items()}
         rows_scene.append(k)
-        rows_actions.append(chunk)
+        rows_inputs.append(chunk)
+    timing["grasps"][phase] = int(sum(len(x["action"]) for x in inputs))
+    if not rows_scene:
+      fn = _rows_fn(self.devices, phase)
+      shapes = jax.eval_shape(fn, jax.tree.map(lambda v: v[:1], stacked), jax.tree.map(
+          lambda v: jax.ShapeDtypeStruct((1, g) + v.shape[1:], v.dtype), inputs[0]))
+      return [{k: np.zeros((0,) + v.shape[2:], v.dtype) for k, v in shapes.items()} for _ in inputs]
     rows_scene = np.asarray(rows_scene)
-    rows_actions = np.stack(rows_actions)
+    rows_inputs = {name: np.stack([r[name] for r in rows_inputs]) for name in rows_inputs[0]}
+    fn = _rows_fn(self.devices, phase)
     outs = []
-    first = None
     for r in range(0, len(rows_scene), self.rows_per_call):
       idx = rows_scene[r:r + self.rows_per_call]
-      act = rows_actions[r:r + self.rows_per_call]
+      x = {name: v[r:r + self.rows_per_call] for name, v in rows_inputs.items()}
       n = len(idx)
       if n < self.rows_per_call:  # pad with copies of the first row: one batch shape per group
         idx = np.concatenate([idx, np.repeat(idx[:1], self.rows_per_call - n)])
-        act = np.concatenate([act, np.repeat(act[:1], self.rows_per_call - n, 0)])
-      models = jax.tree.map(lambda x: x[idx], stacked)
-      res = self._fn(models, jax.device_put(act, self._grasps))
+        x = {name: np.concatenate([v, np.repeat(v[:1], self.rows_per_call - n, 0)]) for name, v in x.items()}
+      models = jax.tree.map(lambda v: v[idx], stacked)
+      res = fn(models, jax.device_put(x, self._grasps))
       self.calls += 1
-      outs.append({k: np.asarray(getattr(res, k))[:n] for k in RESULT_FIELDS})
-      if first is None:
-        first = time.perf_counter() - t0
-    merged = {k: np.concatenate([o[k] for o in outs]) for k in RESULT_FIELDS}
-    self.log.append({"scenes": len(acts), "grasps": int(sum(len(a) for a in acts)),
-                     "calls": -(-len(rows_scene) // self.rows_per_call), "new_program": new_program,
-                     "seconds": round(time.perf_counter() - t0, 3), "first_call_s": round(first, 3)})
+      timing["calls"] += 1
+      outs.append({k: np.asarray(v)[:n] for k, v in res.items()})
+      if timing["first"] is None:
+        timing["first"] = time.perf_counter() - timing["t0"]
+    merged = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
     per_scene = []
-    for k, a in enumerate(acts):
+    for k, x in enumerate(inputs):
       rows = np.flatnonzero(rows_scene == k)
-      per_scene.append({f: merged[f][rows].reshape(-1)[:len(a)] for f in RESULT_FIELDS})
+      n = len(x["action"])
+      per_scene.append({f: v[rows].reshape((len(rows) * g,) + v.shape[2:])[:n] for f, v in merged.items()})
     return per_scene

@@ -73,26 +73,17 @@ def reference_trial(tm: TrialModel, action, data: mujoco.MjData | None = None,
   # MJX runs in float32; round the pose the same way so both start from the same numbers.
   action = action.astype(np.float32).astype(np.float64)
   in_collision = initial_collision(tm, action, check_data)
+  cut = {"success": False, "valid": finite, "in_collision": in_collision, "held": False,
+         "object_rise": 0.0}  # a trial that early_exit stops (the label is decided)
+  if s.early_exit and (in_collision or not finite):
+    return cut
   _place(tm, m, data, action)
 
   def state_ok():
     return bool(np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
                 and np.max(np.abs(data.qvel)) < s.max_speed)
 
-  ok = state_ok()
-  data.ctrl[:] = tm.gripper.finger_travel
-  z0 = float(action[2])
-  targets = np.concatenate([np.full(s.close_steps, z0), z0 + lift_profile(s.lift_steps, s.lift_height),
-                            np.full(s.hold_steps, z0 + s.lift_height)])
-  for z in targets:
-    data.mocap_pos[0, 2] = z
-    mujoco.mj_step(m, data)
-    if ok and not state_ok():
-      ok = False
-      break  # the labels are decided; MJX keeps stepping only because it cannot branch
-  valid = finite and ok
-  held, rise = False, 0.0
-  if valid:
+  def pads_touch_object():
     dist, geom = _gripper_contacts(tm, data)
     obj = np.isin(geom, tm.object_geoms)
     touching = dist < 0.0
@@ -101,7 +92,25 @@ def reference_trial(tm: TrialModel, action, data: mujoco.MjData | None = None,
       pair = ((geom[:, 0] == finger) & obj[:, 1]) | ((geom[:, 1] == finger) & obj[:, 0])
       return bool(np.any(pair & touching))
 
-    held = pad_touches(tm.finger_geoms[0]) and pad_touches(tm.finger_geoms[1])
+    return pad_touches(tm.finger_geoms[0]) and pad_touches(tm.finger_geoms[1])
+
+  ok = state_ok()
+  data.ctrl[:] = tm.gripper.finger_travel
+  z0 = float(action[2])
+  targets = np.concatenate([np.full(s.close_steps, z0), z0 + lift_profile(s.lift_steps, s.lift_height),
+                            np.full(s.hold_steps, z0 + s.lift_height)])
+  for i, z in enumerate(targets):
+    if s.early_exit and i == s.close_steps and not pads_touch_object():
+      return dict(cut, valid=finite and ok)
+    data.mocap_pos[0, 2] = z
+    mujoco.mj_step(m, data)
+    if ok and not state_ok():
+      ok = False
+      break  # the labels are decided; MJX keeps stepping only because it cannot branch
+  valid = finite and ok
+  held, rise = False, 0.0
+  if valid:
+    held = pads_touch_object()
     oa = tm.object_qposadr
     rise = float(data.qpos[oa + 2] - m.qpos0[oa + 2])
   success = valid and not in_collision and held and rise >= s.min_object_rise

@@ -32,6 +32,14 @@ class TrialSettings:
   ``palm_contacts``: True simulates every gripper-object pair. False (a speed lever) keeps only
   the finger pads' contacts with the object in the dynamics; the palm is still checked at placement
   (``in_collision``), and finger-table / object-table contacts stay.
+
+  ``early_exit``: True stops a trial once its label is decided, in MJX (the batched labellers
+  compact the batch between phases, ``dggn_jax.sim.multi``) and in C alike: a pose that starts in
+  collision is labelled failure without being simulated (exactly the label of the full trial),
+  and a grasp whose two pads do not both touch the object when the close phase ends is labelled
+  failure without being lifted (the full trial's ``held`` needs both pads on the object after
+  the lift; measured against full trials in ``benchmarks/bench_label.py``). Trials cut short
+  report ``held`` False and ``object_rise`` 0, and ``valid`` covers only the steps simulated.
   """
   timestep: float = 0.002
   solver: str = "newton"
@@ -47,6 +55,8 @@ class TrialSettings:
   max_speed: float = 20.0  # any |qvel| above this (m/s or rad/s) marks the trial exploded
   settle_steps: int = 500  # C MuJoCo steps that bring the static scene to rest before trials
   palm_contacts: bool = True
+  # Stop simulating a trial once its label is decided (labelling speed; see the class docstring).
+  early_exit: bool = False
   max_contact_points: int = -1  # MJX contact cap (numeric max_contact_points); -1 = none
   max_geom_pairs: int = -1  # MJX broad-phase cap per collision function; -1 = none
   # ours (dggn_jax.sim.collide, merged collisions only): a plane's pairs with the mesh pieces of
@@ -136,5 +146,7 @@ REFERENCE_SETTINGS = TrialSettings()
 # The labelling preset. Measured with C MuJoCo against REFERENCE_SETTINGS on 1,800 grasps (box,
 # 16-gon cylinder, 9-piece bowl; half near the seeds, half with the appendix's noise): 10 solver /
 # line-search iterations and no palm contacts in the dynamics agreed on 100% of labels; 4 iterations
-# 99.7%; a 4 ms or 5 ms timestep only 94% / 90%, so the timestep stays at 2 ms.
-LABEL_SETTINGS = TrialSettings(iterations=10, ls_iterations=10, palm_contacts=False)
+# 99.7%; a 4 ms or 5 ms timestep only 94% / 90%, so the timestep stays at 2 ms. Early exit:
+# against the full trial at these settings, 4,799 of 4,800 labels equal over 12 generated objects
+# (benchmarks/results/early_exit_cpu.json), with 3.3x fewer simulated steps per grasp.
+LABEL_SETTINGS = TrialSettings(iterations=10, ls_iterations=10, palm_contacts=False, early_exit=True)

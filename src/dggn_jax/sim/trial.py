@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -71,6 +72,8 @@ class MjxTrial:
   # Collide all convex pieces in one call per collision function (dggn_jax.sim.collide); False:
   # MJX's own driver, one call per piece (the hulls are then left at their own sizes).
   merged: bool = struct.field(pytree_node=False, default=True)
+  # TrialSettings.early_exit: the batched labellers run the phases apart and drop decided trials.
+  early_exit: bool = struct.field(pytree_node=False, default=False)
 
 
 # Model fields that stepping never reads once ``put_model`` has built the convex hulls
@@ -131,7 +134,7 @@ def make_mjx_trial(tm: TrialModel, merged: bool = True) -> MjxTrial:
       finger_travel=float(tm.gripper.finger_travel), close_steps=int(s.close_steps),
       lift_steps=int(s.lift_steps), hold_steps=int(s.hold_steps), lift_height=float(s.lift_height),
       min_object_rise=float(s.min_object_rise), collision_depth=float(s.collision_depth),
-      max_speed=float(s.max_speed), merged=bool(merged))
+      max_speed=float(s.max_speed), merged=bool(merged), early_exit=bool(s.early_exit))
 
 
 def lift_profile(lift_steps: int, lift_height: float) -> np.ndarray:
@@ -150,6 +153,17 @@ def _state_ok(d: mjx.Data, max_speed: float) -> jax.Array:
   return finite & (jnp.max(jnp.abs(d.qvel)) < max_speed)
 
 
+def _collisions(fn):
+  """Run a phase function of ``(mt, ...)`` under ``mt``'s collision driver (merged or MJX's)."""
+
+  @functools.wraps(fn)
+  def wrapped(mt: MjxTrial, *args):
+    with merged_collisions() if mt.merged else contextlib.nullcontext():
+      return fn(mt, *args)
+
+  return wrapped
+
+
 def trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
   """Run one grasp trial at the 6-DOF action (6,) = (x, y, z, euler xyz), world frame.
 
@@ -157,30 +171,44 @@ def trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
   A non-finite action is replaced by the parked pose before simulation and reported invalid.
   """
   _check_shape("action", action, (6,))
-  with merged_collisions() if mt.merged else contextlib.nullcontext():
-    return _trial(mt, action)
+  return _trial(mt, action)
 
 
-def _trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
+@struct.dataclass
+class TrialState:
+  """What a trial carries from its close phase to its lift phase: MuJoCo's physics state, its
+  inputs and the solver's warm start (every ``mjx.Data`` field that ``mjx.step`` reads and does
+  not recompute), and whether every state so far was finite and slow. Restoring it into the
+  template data and stepping on gives the very numbers of an unbroken run (tested)."""
+  qpos: jax.Array
+  qvel: jax.Array
+  act: jax.Array
+  ctrl: jax.Array
+  mocap_pos: jax.Array
+  mocap_quat: jax.Array
+  qacc_warmstart: jax.Array
+  time: jax.Array
+  ok: jax.Array  # bool
+
+
+def _pose(action):
+  """(finite, pos, quat) of an action; a non-finite one becomes the parked pose."""
   action = jnp.asarray(action, jnp.float32)
   finite = jnp.all(jnp.isfinite(action))
   parked = jnp.array(PARK_POS + (0.0, 0.0, 0.0), jnp.float32)
   action = jnp.where(finite, action, parked)
-  pos, quat = action[:3], euler_to_quat(action[3:])
+  return finite, action[:3], euler_to_quat(action[3:])
 
-  ga, oa = mt.gripper_qposadr, mt.object_qposadr
 
-  def place(d):
-    qpos = d.qpos.at[ga:ga + 3].set(pos).at[ga + 3:ga + 7].set(quat)
-    return d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), mocap_pos=pos[None],
-                     mocap_quat=quat[None], ctrl=jnp.zeros_like(d.ctrl))
+def _place(mt: MjxTrial, d, pos, quat):
+  ga = mt.gripper_qposadr
+  qpos = d.qpos.at[ga:ga + 3].set(pos).at[ga + 3:ga + 7].set(quat)
+  return d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), mocap_pos=pos[None],
+                   mocap_quat=quat[None], ctrl=jnp.zeros_like(d.ctrl))
 
-  obj_mask = jnp.array(mt.object_geom_mask)
-  grip_mask = jnp.array(mt.gripper_geom_mask)
-  dist, geom = _contacts(mjx.forward(mt.check_model, place(mt.check_data0)))
-  g1, g2 = geom[:, 0], geom[:, 1]
-  involves_gripper = grip_mask[g1] | grip_mask[g2]
-  in_collision = jnp.any(involves_gripper & (dist < -mt.collision_depth))
+
+def _run(mt: MjxTrial, d, ok, targets):
+  """Step ``d`` once per mocap target height in ``targets``; ok &= every state finite and slow."""
 
   def step(carry, target_z):
     d, ok = carry
@@ -188,17 +216,13 @@ def _trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
     d = mjx.step(mt.model, d)
     return (d, ok & _state_ok(d, mt.max_speed)), None
 
-  d = place(mt.data0)
-  ok = _state_ok(d, mt.max_speed)
-  d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
-  z0 = pos[2]
-  close_z = jnp.full((mt.close_steps,), z0)
-  (d, ok), _ = jax.lax.scan(step, (d, ok), close_z)
-  lift_z = z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height))
-  (d, ok), _ = jax.lax.scan(step, (d, ok), lift_z)
-  hold_z = jnp.full((mt.hold_steps,), z0 + mt.lift_height)
-  (d, ok), _ = jax.lax.scan(step, (d, ok), hold_z)
+  (d, ok), _ = jax.lax.scan(step, (d, ok), targets)
+  return d, ok
 
+
+def _pads_touch_object(mt: MjxTrial, d) -> jax.Array:
+  """Both finger pads touch the object (a pad-object contact with distance < 0) in ``d``."""
+  obj_mask = jnp.array(mt.object_geom_mask)
   dist, geom = _contacts(d)
   g1, g2 = geom[:, 0], geom[:, 1]
   touching = dist < 0.0
@@ -207,10 +231,60 @@ def _trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
     pair = ((g1 == finger) & obj_mask[g2]) | ((g2 == finger) & obj_mask[g1])
     return jnp.any(pair & touching)
 
-  held = pad_touches(mt.finger_geoms[0]) & pad_touches(mt.finger_geoms[1])
-  rise = d.qpos[oa + 2] - mt.data0.qpos[oa + 2]
+  return pad_touches(mt.finger_geoms[0]) & pad_touches(mt.finger_geoms[1])
+
+
+@_collisions
+def placement(mt: MjxTrial, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+  """Phase 1 (one ``mjx.forward`` of the check model): (finite, in_collision) of the action."""
+  finite, pos, quat = _pose(action)
+  grip_mask = jnp.array(mt.gripper_geom_mask)
+  dist, geom = _contacts(mjx.forward(mt.check_model, _place(mt, mt.check_data0, pos, quat)))
+  involves_gripper = grip_mask[geom[:, 0]] | grip_mask[geom[:, 1]]
+  return finite, jnp.any(involves_gripper & (dist < -mt.collision_depth))
+
+
+@_collisions
+def close_phase(mt: MjxTrial, action: jax.Array) -> tuple[TrialState, jax.Array]:
+  """Phase 2: place the open gripper, close for ``close_steps``. Returns the state to lift from
+  and whether both pads then touch the object (``engaged``: without it no lift can succeed)."""
+  _, pos, quat = _pose(action)
+  d = _place(mt, mt.data0, pos, quat)
+  ok = _state_ok(d, mt.max_speed)
+  d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
+  d, ok = _run(mt, d, ok, jnp.full((mt.close_steps,), pos[2]))
+  state = TrialState(qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, mocap_pos=d.mocap_pos,
+                     mocap_quat=d.mocap_quat, qacc_warmstart=d.qacc_warmstart, time=d.time, ok=ok)
+  return state, _pads_touch_object(mt, d)
+
+
+@_collisions
+def lift_phase(mt: MjxTrial, action: jax.Array, state: TrialState) -> tuple[jax.Array, ...]:
+  """Phase 3: from the closed state, lift by ``lift_height`` and hold. Returns (ok, held, rise):
+  every state finite and slow (from the start of the trial), both pads on the object at the end,
+  the object frame's rise (m)."""
+  _, pos, _ = _pose(action)
+  d = mt.data0.replace(qpos=state.qpos, qvel=state.qvel, act=state.act, ctrl=state.ctrl,
+                       mocap_pos=state.mocap_pos, mocap_quat=state.mocap_quat,
+                       qacc_warmstart=state.qacc_warmstart, time=state.time)
+  z0 = pos[2]
+  d, ok = _run(mt, d, state.ok, z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height)))
+  d, ok = _run(mt, d, ok, jnp.full((mt.hold_steps,), z0 + mt.lift_height))
+  rise = d.qpos[mt.object_qposadr + 2] - mt.data0.qpos[mt.object_qposadr + 2]
+  return ok, _pads_touch_object(mt, d), rise
+
+
+def outcome(mt: MjxTrial, finite, in_collision, ok, held, rise) -> TrialResult:
+  """The trial's result from its phases' findings (see the module docstring)."""
   valid = finite & ok
   rise = jnp.where(valid, rise, 0.0)
   success = valid & ~in_collision & held & (rise >= mt.min_object_rise)
   return TrialResult(success=success, valid=valid, in_collision=in_collision, held=held & valid,
                      object_rise=rise)
+
+
+def _trial(mt: MjxTrial, action: jax.Array) -> TrialResult:
+  finite, in_collision = placement(mt, action)
+  state, _ = close_phase(mt, action)
+  ok, held, rise = lift_phase(mt, action, state)
+  return outcome(mt, finite, in_collision, ok, held, rise)

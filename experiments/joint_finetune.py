@@ -1,0 +1,91 @@
+"""Does fine-tuning the shape network jointly with the outcome network help? (issue 5)
+
+The paper trains the outcome network with the pre-trained shape network frozen. This takes a
+finished workdir (any recipe), copies its data and its pre-trained shape network into a second
+workdir, trains DGGN's outcome stage there again with ``outcome.freeze_shape=false`` (same steps,
+rate and seed) and evaluates both on the same balanced test sets:
+
+    python experiments/joint_finetune.py --workdir runs/quickstart [--recipe quickstart]
+        [--out experiments/results/joint_finetune_quickstart.json]
+
+Reported: outcome accuracy per elevation (all categories) of the frozen and the joint run, the
+difference, the binomial standard error of one cell, and both runs' training wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+# What the copy takes from the finished workdir: data, renders, labels and the shape network.
+_SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
+           "train/dggn-shape", "xla_cache")
+
+
+def _accuracy(workdir: Path) -> dict:
+  ev = json.loads((workdir / "results" / "evaluation.json").read_text())
+  return {elev: cells["all"] for elev, cells in ev["outcome"]["dggn"].items()}
+
+
+def _train_seconds(workdir: Path) -> float:
+  return json.loads((workdir / "stages.json").read_text())["train_dggn"]["seconds"]
+
+
+def main(argv=None) -> int:
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--workdir", required=True, help="a workdir whose pipeline ran to 'evaluate'")
+  ap.add_argument("--recipe", default="quickstart", help="the recipe that workdir was made with")
+  ap.add_argument("--out", default=None)
+  args = ap.parse_args(argv)
+  frozen = Path(args.workdir)
+  if not (frozen / "results" / "evaluation.json").exists():
+    raise SystemExit(f"{frozen} has no results/evaluation.json: run the pipeline to 'evaluate' first")
+  recipe_json = json.loads((frozen / "recipe.json").read_text())
+  if not recipe_json["outcome"].get("freeze_shape", True):
+    raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
+  joint = frozen.with_name(frozen.name + "_joint")
+  if joint.exists():
+    shutil.rmtree(joint)
+  joint.mkdir(parents=True)
+  for name in _SHARED:
+    src = frozen / name
+    if src.is_dir():
+      shutil.copytree(src, joint / name)
+    elif src.exists():
+      (joint / name).parent.mkdir(parents=True, exist_ok=True)
+      shutil.copy2(src, joint / name)
+  t0 = time.perf_counter()
+  cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", args.recipe, "--workdir",
+         str(joint), "--stages", "train_dggn", "evaluate", "--no-progress",
+         "--set", "outcome.freeze_shape=false"]
+  print(" ".join(cmd), flush=True)
+  subprocess.run(cmd, check=True)
+  wall = time.perf_counter() - t0
+  a_frozen, a_joint = _accuracy(frozen), _accuracy(joint)
+  ev = json.loads((frozen / "results" / "evaluation.json").read_text())
+  n = sum(ev["eval_grasps"].values())
+  result = {
+      "experiment": "joint fine-tuning of the shape network in DGGN's outcome stage",
+      "recipe": args.recipe, "frozen_workdir": str(frozen), "joint_workdir": str(joint),
+      "eval_grasps": n, "se_points_at_75pct": round(100 * math.sqrt(0.75 * 0.25 / max(n, 1)), 2),
+      "accuracy_frozen": a_frozen, "accuracy_joint": a_joint,
+      "joint_minus_frozen": {e: round(a_joint[e] - a_frozen[e], 2) for e in a_frozen},
+      "train_dggn_s": {"frozen": _train_seconds(frozen), "joint": _train_seconds(joint)},
+      "wall_s": round(wall, 1), "python": platform.python_version(),
+  }
+  out = Path(args.out or f"experiments/results/joint_finetune_{args.recipe}.json")
+  out.parent.mkdir(parents=True, exist_ok=True)
+  out.write_text(json.dumps(result, indent=1) + "\n")
+  print(json.dumps(result, indent=1))
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
