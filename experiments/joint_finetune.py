@@ -3,7 +3,7 @@
 The paper trains the outcome network with the pre-trained shape network frozen. This takes a
 finished workdir (any recipe), copies its data and its pre-trained shape network into a second
 workdir, trains DGGN's outcome stage there again with ``outcome.freeze_shape=false`` (same steps,
-rate and seed) and evaluates both on the same balanced test sets:
+rate and seed) and evaluates both on the same balanced test sets (run it again to resume):
 
     python experiments/joint_finetune.py --workdir runs/quickstart [--recipe quickstart]
         [--out experiments/results/joint_finetune_quickstart.json]
@@ -26,7 +26,7 @@ from pathlib import Path
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network.
 _SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
-           "train/dggn-shape", "xla_cache")
+           "train/dggn-shape", "train/baseline-outcome", "xla_cache")
 
 
 def _accuracy(workdir: Path) -> dict:
@@ -34,8 +34,10 @@ def _accuracy(workdir: Path) -> dict:
   return {elev: cells["all"] for elev, cells in ev["outcome"]["dggn"].items()}
 
 
-def _train_seconds(workdir: Path) -> float:
-  return json.loads((workdir / "stages.json").read_text())["train_dggn"]["seconds"]
+def _train_seconds(workdir: Path) -> list:
+  """Wall time of each call of the train_dggn stage (the first trains; a resumed one checks)."""
+  rec = json.loads((workdir / "stages.json").read_text())["train_dggn"]
+  return [c["seconds"] for c in rec.get("calls", [{"seconds": rec["seconds"]}])]
 
 
 def main(argv=None) -> int:
@@ -50,12 +52,12 @@ def main(argv=None) -> int:
   recipe_json = json.loads((frozen / "recipe.json").read_text())
   if not recipe_json["outcome"].get("freeze_shape", True):
     raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
-  joint = frozen.with_name(frozen.name + "_joint")
-  if joint.exists():
-    shutil.rmtree(joint)
-  joint.mkdir(parents=True)
+  joint = frozen.with_name(frozen.name + "_joint")  # an existing one resumes
+  joint.mkdir(parents=True, exist_ok=True)
   for name in _SHARED:
     src = frozen / name
+    if (joint / name).exists():
+      continue
     if src.is_dir():
       shutil.copytree(src, joint / name)
     elif src.exists():
@@ -77,7 +79,7 @@ def main(argv=None) -> int:
       "eval_grasps": n, "se_points_at_75pct": round(100 * math.sqrt(0.75 * 0.25 / max(n, 1)), 2),
       "accuracy_frozen": a_frozen, "accuracy_joint": a_joint,
       "joint_minus_frozen": {e: round(a_joint[e] - a_frozen[e], 2) for e in a_frozen},
-      "train_dggn_s": {"frozen": _train_seconds(frozen), "joint": _train_seconds(joint)},
+      "train_dggn_s_per_call": {"frozen": _train_seconds(frozen), "joint": _train_seconds(joint)},
       "wall_s": round(wall, 1), "python": platform.python_version(),
   }
   out = Path(args.out or f"experiments/results/joint_finetune_{args.recipe}.json")
