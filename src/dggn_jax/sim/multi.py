@@ -36,8 +36,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from dggn_jax.sim.collide import hull_size, hulls, pad_hull, round_up, with_hulls
-from dggn_jax.sim.trial import (MjxTrial, TrialResult, TrialState, close_phase, lift_phase, placement,
-                                trial)
+from dggn_jax.sim.trial import (MjxTrial, TrialResult, TrialState, close_phase, lift_phase, outcome,
+                                placement, trial)
 
 RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(TrialResult))
 STATE_FIELDS = tuple(f.name for f in dataclasses.fields(TrialState))
@@ -62,11 +62,13 @@ def _empty_results() -> dict:
   return {k: np.zeros(0, np.float32 if k == "object_rise" else bool) for k in RESULT_FIELDS}
 
 
-def _staged(run, actions: list[np.ndarray], min_object_rise: float) -> list[dict]:
+def _staged(run, actions: list[np.ndarray], mt: MjxTrial) -> list[dict]:
   """Per scene, the results of the full trial with decided trials dropped between phases
   (``TrialSettings.early_exit``): ``run(phase, inputs per scene)`` runs one phase of ``PHASES``
   on each scene's inputs. Placement for all; close for the finite poses not in collision; lift
-  for the closed grasps whose pads both touch the object and whose states stayed finite."""
+  for the closed grasps whose pads both touch the object and whose states stayed finite. The
+  result is ``trial.outcome`` of what the phases found (a phase not run counts as ok, not held,
+  no rise); ``mt`` is any trial of the group (they share the outcome's settings)."""
   placed = run("placement", [{"action": a} for a in actions])
   free = [p["finite"] & ~p["in_collision"] for p in placed]
   closed = run("close", [{"action": a[f]} for a, f in zip(actions, free)])
@@ -75,17 +77,13 @@ def _staged(run, actions: list[np.ndarray], min_object_rise: float) -> list[dict
                         for a, f, c, g in zip(actions, free, closed, go)])
   out = []
   for a, p, f, c, g, lf in zip(actions, placed, free, closed, go, lifted):
-    r = {"valid": p["finite"].copy(), "in_collision": p["in_collision"].copy(),
-         "held": np.zeros(len(a), bool), "object_rise": np.zeros(len(a), np.float32)}
+    ok, held, rise = np.ones(len(a), bool), np.zeros(len(a), bool), np.zeros(len(a), np.float32)
     i_free = np.flatnonzero(f)
-    r["valid"][i_free] = c["ok"]
+    ok[i_free] = c["ok"]
     i_lift = i_free[g]
-    ok = lf["ok"]
-    r["valid"][i_lift] = ok
-    r["held"][i_lift] = lf["held"] & ok
-    r["object_rise"][i_lift] = np.where(ok, lf["rise"], 0.0)
-    r["success"] = r["valid"] & ~r["in_collision"] & r["held"] & (r["object_rise"] >= min_object_rise)
-    out.append(r)
+    ok[i_lift], held[i_lift], rise[i_lift] = lf["ok"], lf["held"], lf["rise"]
+    res = outcome(mt, p["finite"], p["in_collision"], ok, held, rise)
+    out.append({k: np.asarray(v) for k, v in _fields(res).items()})
   return out
 
 
@@ -251,9 +249,9 @@ class MultiSceneLabeller:
     timing = {"calls": 0, "first": None, "t0": t0, "grasps": {}}
     run = functools.partial(self._rows, stacked, timing)
     if trials[0].early_exit:
-      per_scene = _staged(run, acts, trials[0].min_object_rise)
+      per_scene = _staged(run, acts, trials[0])
     else:
-      per_scene = [{k: r[k] for k in RESULT_FIELDS} for r in run("trial", [{"action": a} for a in acts])]
+      per_scene = run("trial", [{"action": a} for a in acts])
     self.log.append({"scenes": len(acts), "grasps": int(sum(len(a) for a in acts)),
                      "calls": timing["calls"], "simulated": timing["grasps"],
                      "new_program": new_program, "seconds": round(time.perf_counter() - t0, 3),
@@ -275,14 +273,13 @@ class MultiSceneLabeller:
         rows_scene.append(k)
         rows_inputs.append(chunk)
     timing["grasps"][phase] = int(sum(len(x["action"]) for x in inputs))
+    fn = _rows_fn(self.devices, phase)
     if not rows_scene:
-      fn = _rows_fn(self.devices, phase)
       shapes = jax.eval_shape(fn, jax.tree.map(lambda v: v[:1], stacked), jax.tree.map(
           lambda v: jax.ShapeDtypeStruct((1, g) + v.shape[1:], v.dtype), inputs[0]))
       return [{k: np.zeros((0,) + v.shape[2:], v.dtype) for k, v in shapes.items()} for _ in inputs]
     rows_scene = np.asarray(rows_scene)
     rows_inputs = {name: np.stack([r[name] for r in rows_inputs]) for name in rows_inputs[0]}
-    fn = _rows_fn(self.devices, phase)
     outs = []
     for r in range(0, len(rows_scene), self.rows_per_call):
       idx = rows_scene[r:r + self.rows_per_call]

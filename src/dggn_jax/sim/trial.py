@@ -12,8 +12,9 @@ Protocol, starting from the static scene (``TrialModel.mj_model.qpos0``):
 Outcome (the same definition in ``dggn_jax.sim.reference``):
 
 * ``in_collision``: at placement any gripper geom penetrates the object or the table deeper than
-  ``collision_depth``. Such a pose is still simulated (no branch), but it is **labelled failure**:
-  a real arm could not reach it without pushing the scene first. It stays ``valid``.
+  ``collision_depth``. It is **labelled failure**: a real arm could not reach it without pushing
+  the scene first. ``trial`` still simulates it (no branch) and it stays ``valid``; with
+  ``TrialSettings.early_exit`` the batched labellers do not simulate it (``dggn_jax.sim.multi``).
 * ``valid``: the action was finite and at every step all of qpos / qvel were finite and every
   |qvel| < ``max_speed``. An invalid trial is never a success (and is counted by the labeller).
 * ``held``: at the end both finger pads touch the object (a pad-object contact with distance < 0).
@@ -191,6 +192,10 @@ class TrialState:
   ok: jax.Array  # bool
 
 
+# The mjx.Data fields a TrialState carries (all of its fields but ``ok``).
+_CARRIED = tuple(f.name for f in dataclasses.fields(TrialState) if f.name != "ok")
+
+
 def _pose(action):
   """(finite, pos, quat) of an action; a non-finite one becomes the parked pose."""
   action = jnp.asarray(action, jnp.float32)
@@ -253,8 +258,7 @@ def close_phase(mt: MjxTrial, action: jax.Array) -> tuple[TrialState, jax.Array]
   ok = _state_ok(d, mt.max_speed)
   d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
   d, ok = _run(mt, d, ok, jnp.full((mt.close_steps,), pos[2]))
-  state = TrialState(qpos=d.qpos, qvel=d.qvel, act=d.act, ctrl=d.ctrl, mocap_pos=d.mocap_pos,
-                     mocap_quat=d.mocap_quat, qacc_warmstart=d.qacc_warmstart, time=d.time, ok=ok)
+  state = TrialState(**{k: getattr(d, k) for k in _CARRIED}, ok=ok)
   return state, _pads_touch_object(mt, d)
 
 
@@ -264,9 +268,7 @@ def lift_phase(mt: MjxTrial, action: jax.Array, state: TrialState) -> tuple[jax.
   every state finite and slow (from the start of the trial), both pads on the object at the end,
   the object frame's rise (m)."""
   _, pos, _ = _pose(action)
-  d = mt.data0.replace(qpos=state.qpos, qvel=state.qvel, act=state.act, ctrl=state.ctrl,
-                       mocap_pos=state.mocap_pos, mocap_quat=state.mocap_quat,
-                       qacc_warmstart=state.qacc_warmstart, time=state.time)
+  d = mt.data0.replace(**{k: getattr(state, k) for k in _CARRIED})
   z0 = pos[2]
   d, ok = _run(mt, d, state.ok, z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height)))
   d, ok = _run(mt, d, ok, jnp.full((mt.hold_steps,), z0 + mt.lift_height))
