@@ -65,6 +65,11 @@ def main() -> int:
   ap.add_argument("--categories", nargs="*", default=None, help="only these categories")
   ap.add_argument("--skip-label", action="store_true",
                   help="time only the --extra configurations, not LABEL_SETTINGS itself")
+  ap.add_argument("--backend", choices=("jax", "warp"), default="jax",
+                  help="MJX implementation: jax (MJX-JAX, BatchLabeller) or warp (MuJoCo Warp kernels, "
+                       "dggn_jax.sim.warp.WarpLabeller; needs warp-lang)")
+  ap.add_argument("--contacts-per-grasp", type=int, default=None,
+                  help="warp: contact pool slots per grasp (default dggn_jax.sim.warp.CONTACTS_PER_GRASP)")
   ap.add_argument("--out", default="benchmarks/results")
   ap.add_argument("--time-budget", type=float, default=480.0, help="stop adding objects after (s)")
   ap.add_argument("--extra", action="append", default=[],
@@ -110,7 +115,7 @@ def main() -> int:
         "rows": rows, "wall_s": time.perf_counter() - t_start}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / f"label_{device_name}.json"
+    path = out / f"label_{device_name}{'_warp' if args.backend == 'warp' else ''}.json"
     path.write_text(json.dumps(summary, indent=2) + "\n")
     print(f"wrote {path}", flush=True)
 
@@ -134,7 +139,11 @@ def main() -> int:
     per = math.ceil(timed / len(seeds))
     actions, _ = perturb(seeds, per, rng)
     actions = actions[:timed].astype(np.float32)
-    labeller = BatchLabeller(make_mjx_trial(tm), args.batch, devices)
+    if args.backend == "warp":
+      from dggn_jax.sim.warp import CONTACTS_PER_GRASP, WarpLabeller
+      labeller = WarpLabeller(tm, args.batch, args.contacts_per_grasp or CONTACTS_PER_GRASP)
+    else:
+      labeller = BatchLabeller(make_mjx_trial(tm), args.batch, devices)
     t0 = time.perf_counter()
     res = labeller(actions)
     compile_s = time.perf_counter() - t0
@@ -144,7 +153,12 @@ def main() -> int:
       res = labeller(actions)
       times.append(time.perf_counter() - t0)
     mjx_rate = timed / statistics.median(times)
-    phases = labeller._staged.log[-1]["simulated"] if labeller._staged else None  # early_exit
+    if args.backend == "warp":
+      phases = labeller.log[-1]["simulated"]
+      pool = {k: labeller.log[-1][k] for k in ("peak_contacts", "pool_slots")}
+    else:
+      phases = labeller._staged.log[-1]["simulated"] if labeller._staged else None  # early_exit
+      pool = None
     print(f"{config} {category}: compile+first call {compile_s:.1f} s, MJX {mjx_rate:.1f} grasps/s "
           f"({timed} grasps at batch {args.batch}); C MuJoCo reference and agreement next ...", flush=True)
 
@@ -165,7 +179,7 @@ def main() -> int:
     row = {
         "config": config, "settings": settings.to_dict(), "category": category, "object": asset.name, "pieces": len(asset.pieces),
         "piece_vertices": [len(p) for p in asset.pieces], "batch": args.batch, "timed_grasps": timed,
-        "mjx_compile_s": compile_s, "mjx_grasps_per_phase": phases, "mjx_run_s": times, "mjx_grasps_per_s": mjx_rate,
+        "backend": args.backend, "warp_contact_pool": pool, "mjx_compile_s": compile_s, "mjx_grasps_per_phase": phases, "mjx_run_s": times, "mjx_grasps_per_s": mjx_rate,
         "mjx_success_rate": float(np.mean(res["success"])),
         "mjx_invalid_rate": float(1 - np.mean(res["valid"])),
         "mjx_in_collision_rate": float(np.mean(res["in_collision"])),

@@ -141,9 +141,10 @@ def register(subparsers) -> None:
                  "objects share compiled trials (the paper recipe: 13 19 25 33)")
   p.add_argument("--batch-size", type=int, default=1024)
   p.add_argument("--settings", choices=("label", "reference"), default="label")
-  p.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx",
-                 help="mjx: batched on the accelerator; mujoco: the same trial in C MuJoCo on CPU "
-                 "processes (faster on a CPU-only machine)")
+  p.add_argument("--backend", choices=("mjx", "mujoco", "warp"), default="mjx",
+                 help="mjx: batched MJX-JAX on the accelerator; mujoco: the same trial in C MuJoCo on "
+                 "CPU processes (faster on a CPU-only machine); warp: MJX's Warp implementation "
+                 "(NVIDIA GPUs; needs pip install 'dggn_jax[warp]')")
   p.add_argument("--processes", type=int, default=0,
                  help="CPU processes (0 = all cores): the trials with --backend mujoco, the seed "
                  "sampling with --backend mjx")

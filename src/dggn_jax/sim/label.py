@@ -45,6 +45,9 @@ POOL_MIN_SCENES = 8  # fewer scenes are prepared in-process: a spawn pool's star
 CHUNK_CALLS = 4
 
 
+BACKENDS = ("mjx", "mujoco", "warp")
+
+
 @dataclasses.dataclass(frozen=True)
 class LabelJob:
   """What is labelled per scene. ``balanced`` builds the paper's evaluation sets instead."""
@@ -57,6 +60,8 @@ class LabelJob:
   # "mjx": batched MJX on all local devices (GPU). "mujoco": the same trial in C MuJoCo on
   # ``processes`` CPU processes (default all cores) - on a CPU-only machine this is far faster
   # (measured here: MJX 2-16 grasps/s after a 30-110 s compile per object, C ~75-100/s per core).
+  # "warp": MJX's Warp implementation (dggn_jax.sim.warp; needs warp-lang, NVIDIA GPU or Warp's
+  # CPU device), one scene after another in this process.
   # Perturbation of the seeds: the appendix's 5 cm and 20 degrees (Euler) by default.
   pos_std: float = POS_STD  # metres
   rot_std: float = ROT_STD  # radians
@@ -66,8 +71,8 @@ class LabelJob:
   def __post_init__(self):
     if not (self.pos_std >= 0 and self.rot_std >= 0):
       raise ValueError(f"perturbation stds must be >= 0, got {self.pos_std}, {self.rot_std}")
-    if self.backend not in ("mjx", "mujoco"):
-      raise ValueError(f"LabelJob.backend must be 'mjx' or 'mujoco', got {self.backend!r}")
+    if self.backend not in BACKENDS:
+      raise ValueError(f"LabelJob.backend must be one of {BACKENDS}, got {self.backend!r}")
     for name in ("num_seeds", "per_seed", "oversample", "oversample_round", "batch_size"):
       if int(getattr(self, name)) < 1:
         raise ValueError(f"LabelJob.{name} must be >= 1, got {getattr(self, name)}")
@@ -273,6 +278,9 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
   prep, tm = _prepare(scene, settings, seed, job, gripper, with_mjx=False)
   if job.backend == "mujoco":
     run = lambda a: run_reference(tm, a, processes=processes or job.processes or None)
+  elif job.backend == "warp":
+    from dggn_jax.sim.warp import WarpLabeller
+    run = WarpLabeller(tm, job.batch_size)
   else:
     run = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)
   res = _simulate([prep], job, lambda idx, acts: [run(a) for a in acts])[0]
@@ -418,7 +426,7 @@ def _labelled(todo, settings, seed, job, gripper, devices, progress=False, stats
   if job.backend == "mjx":
     yield from _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, stats)
     return
-  if procs == 1 or len(todo) < 2:
+  if procs == 1 or len(todo) < 2 or job.backend == "warp":  # warp: the GPU, from this process
     for scene, path in todo:
       yield path, label_scene(scene, settings, seed, job, gripper, devices)
     return

@@ -1,0 +1,272 @@
+"""The grasp trial on MJX's Warp implementation (``impl="warp"``, MuJoCo Warp kernels on NVIDIA GPUs;
+Warp's CPU device runs the same code for development and tests).
+
+Same protocol, settings and outcome as ``dggn_jax.sim.trial`` (read its docstring), on the same
+``TrialModel``; only the implementation of MuJoCo underneath differs. The trial's own steps are
+shared with the JAX trial (``trial._pose``, ``_place``, ``_run``, ``outcome``). What differs:
+
+* **Contacts are one pool for the whole batch.** MuJoCo Warp keeps every world's contacts in one
+  array of ``naconmax`` slots tagged by world id, so the contact questions of the trial (does the
+  gripper penetrate at placement? do both pads touch the object?) are asked of the pool after the
+  vmapped phase, per world by a segment-max over the slots (``_per_world``). The pool is sized
+  ``batch * contacts_per_grasp``; a phase that overflows it raises (dropped contacts would be
+  wrong physics, i.e. wrong labels), saying which number to raise.
+* **Phases run apart** (as ``TrialSettings.early_exit`` does for the JAX trial): placement,
+  close, lift, through ``multi._staged``, which drops decided grasps between phases when the
+  settings ask for it; otherwise every grasp runs every phase and the labels are the full
+  trial's.
+
+Requires the optional ``warp-lang`` package (``pip install 'dggn_jax[warp]'``); ``WarpLabeller``
+raises an ImportError that says so when it is missing.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dggn_jax.mjx_import import mjx
+from dggn_jax.sim.model import PARK_POS, TrialModel
+from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
+from dggn_jax.sim.trial import MjxTrial, _CARRIED, _place, _pose, _state_ok, lift_profile, outcome
+
+# Contact slots per grasp in the batch's pool and constraint rows per grasp, by default. The
+# 9-piece test bowl's trials (32 grasps, LABEL_SETTINGS, on CPU) used at most 13 contacts a grasp
+# on average and 182 rows in one grasp; the pool is shared, so a crowded grasp borrows from others.
+CONTACTS_PER_GRASP = 48
+ROWS_PER_GRASP = 512
+
+
+def _warp_available() -> bool:
+  try:
+    import warp  # noqa: F401
+  except ImportError:
+    return False
+  return True
+
+
+def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTACTS_PER_GRASP,
+                    rows_per_grasp: int = ROWS_PER_GRASP) -> MjxTrial:
+  """The trial model on MJX-Warp as an ``MjxTrial`` whose data templates hold ``batch`` worlds'
+  contact pool (``batch * contacts_per_grasp`` slots) and ``rows_per_grasp`` constraint rows."""
+  if not _warp_available():
+    raise ImportError("the Warp backend needs the warp-lang package: pip install 'dggn_jax[warp]' "
+                      "(or pip install warp-lang==1.18.0, the version mujoco-mjx 3.17 pins)")
+  if batch < 1 or contacts_per_grasp < 1 or rows_per_grasp < 1:
+    raise ValueError(f"batch, contacts_per_grasp and rows_per_grasp must be >= 1, got "
+                     f"{batch}, {contacts_per_grasp}, {rows_per_grasp}")
+  s = tm.settings
+
+  def put(m):
+    model = mjx.put_model(m, impl="warp")
+    # MuJoCo Warp prints a line per world and step when the solver stops at its iteration limit,
+    # which the labelling preset's 10 iterations do by design; the overflows that would make
+    # labels wrong (contacts, constraint rows) stay reported and are checked here as well.
+    from mujoco.mjx.third_party.mujoco_warp import OverflowType
+    quiet = int(OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS))
+    opt = model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=quiet))
+    return (model.replace(opt=opt),
+            mjx.make_data(m, impl="warp", naconmax=int(batch * contacts_per_grasp),
+                          njmax=int(rows_per_grasp)))
+
+  model, data0 = put(tm.mj_model)
+  check, check_data0 = (model, data0) if tm.check_model is tm.mj_model else put(tm.check_model)
+  ngeom = tm.mj_model.ngeom
+  return MjxTrial(
+      model=model, data0=data0, check_model=check, check_data0=check_data0,
+      gripper_qposadr=tm.gripper_qposadr, object_qposadr=tm.object_qposadr,
+      finger_geoms=tuple(tm.finger_geoms),
+      object_geom_mask=tuple(bool(g in tm.object_geoms) for g in range(ngeom)),
+      gripper_geom_mask=tuple(bool(g in tm.gripper_geoms) for g in range(ngeom)),
+      finger_travel=float(tm.gripper.finger_travel), close_steps=int(s.close_steps),
+      lift_steps=int(s.lift_steps), hold_steps=int(s.hold_steps), lift_height=float(s.lift_height),
+      min_object_rise=float(s.min_object_rise), collision_depth=float(s.collision_depth),
+      max_speed=float(s.max_speed), merged=False, early_exit=bool(s.early_exit))
+
+
+def _pool(d):
+  """(slots in use, dist, geom pairs, world ids, pool size) of a batched Warp data's contact pool."""
+  impl = d._impl
+  return impl.nacon.reshape(-1)[0], impl.contact__dist, impl.contact__geom, impl.contact__worldid, \
+      impl.contact__dist.shape[0]
+
+
+def _per_world(d, hit: jax.Array, batch: int) -> jax.Array:
+  """(batch,) bool: some slot in use of world w has ``hit`` (a (naconmax,) bool of the pool)."""
+  n, _, _, world, size = _pool(d)
+  hit = hit & (jnp.arange(size) < n)
+  return jnp.zeros(batch, bool).at[world].max(hit)
+
+
+def _pads_touch_object(mt: MjxTrial, d, batch: int) -> jax.Array:
+  _, dist, geom, _, _ = _pool(d)
+  obj = jnp.array(mt.object_geom_mask)
+  g1, g2 = geom[:, 0], geom[:, 1]
+
+  def pad(finger):
+    pair = ((g1 == finger) & obj[g2]) | ((g2 == finger) & obj[g1])
+    return _per_world(d, pair & (dist < 0.0), batch)
+
+  return pad(mt.finger_geoms[0]) & pad(mt.finger_geoms[1])
+
+
+def _usage(d) -> jax.Array:
+  """(2,) int: pool slots the step asked for (all worlds), constraint rows of this world."""
+  return jnp.stack([_pool(d)[0], d._impl.nefc.reshape(-1)[0]]).astype(jnp.int32)
+
+
+def _steps(mt: MjxTrial, d, ok, targets):
+  """``trial._run`` on Warp data, also returning the largest ``_usage`` of any step."""
+
+  def step(carry, target_z):
+    d, ok, peak = carry
+    d = d.replace(mocap_pos=d.mocap_pos.at[0, 2].set(target_z))
+    d = mjx.step(mt.model, d)
+    return (d, ok & _state_ok(d, mt.max_speed), jnp.maximum(peak, _usage(d))), None
+
+  (d, ok, peak), _ = jax.lax.scan(step, (d, ok, jnp.zeros(2, jnp.int32)), targets)
+  return d, ok, peak
+
+
+def _placement(mt: MjxTrial, actions):
+  batch = actions.shape[0]
+
+  def one(action):
+    finite, pos, quat = _pose(action)
+    return finite, mjx.forward(mt.check_model, _place(mt, mt.check_data0, pos, quat))
+
+  finite, d = jax.vmap(one)(actions)
+  _, dist, geom, _, _ = _pool(d)
+  grip = jnp.array(mt.gripper_geom_mask)
+  hit = (grip[geom[:, 0]] | grip[geom[:, 1]]) & (dist < -mt.collision_depth)
+  return {"finite": finite, "in_collision": _per_world(d, hit, batch)}, jnp.stack([_pool(d)[0], jnp.max(d._impl.nefc)]).astype(jnp.int32)
+
+
+def _close(mt: MjxTrial, actions):
+  batch = actions.shape[0]
+
+  def one(action):
+    _, pos, quat = _pose(action)
+    d = _place(mt, mt.data0, pos, quat)
+    ok = _state_ok(d, mt.max_speed)
+    d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
+    return _steps(mt, d, ok, jnp.full((mt.close_steps,), pos[2]))
+
+  d, ok, peak = jax.vmap(one)(actions)
+  out = {k: getattr(d, k) for k in _CARRIED}
+  out.update(ok=ok, engaged=_pads_touch_object(mt, d, batch))
+  return out, jnp.max(peak, 0)
+
+
+def _lift(mt: MjxTrial, inputs):
+  batch = inputs["action"].shape[0]
+
+  def one(x):
+    _, pos, _ = _pose(x["action"])
+    d = mt.data0.replace(**{k: x[k] for k in _CARRIED})
+    z0 = pos[2]
+    d, ok, p1 = _steps(mt, d, x["ok"], z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height)))
+    d, ok, p2 = _steps(mt, d, ok, jnp.full((mt.hold_steps,), z0 + mt.lift_height))
+    rise = d.qpos[mt.object_qposadr + 2] - mt.data0.qpos[mt.object_qposadr + 2]
+    return d, ok, rise, jnp.maximum(p1, p2)
+
+  d, ok, rise, peak = jax.vmap(one)(inputs)
+  return {"ok": ok, "held": _pads_touch_object(mt, d, batch), "rise": rise}, jnp.max(peak, 0)
+
+
+def _full(run, actions: np.ndarray, mt: MjxTrial) -> dict:
+  """The full trial's results: every grasp runs every phase (no early exit)."""
+  placed, = run("placement", [{"action": actions}])
+  closed, = run("close", [{"action": actions}])
+  lifted, = run("lift", [{"action": actions, **{k: closed[k] for k in STATE_FIELDS}}])
+  res = outcome(mt, placed["finite"], placed["in_collision"], lifted["ok"], lifted["held"], lifted["rise"])
+  return {k: np.asarray(getattr(res, k)) for k in RESULT_FIELDS}
+
+
+_PHASES = {"placement": _placement, "close": _close, "lift": _lift}
+
+
+class WarpLabeller:
+  """Labels actions (N, 6) of one trial model on MJX-Warp in fixed batches of ``batch_size``.
+
+  The drop-in peer of ``label.BatchLabeller`` (same call, same result fields). With
+  ``TrialSettings.early_exit`` each phase's batches hold only the undecided grasps (``multi.
+  _staged``); without it every grasp runs every phase. Each phase is one jitted program (its
+  last batch padded: parked actions, or copies of the first state). ``log`` records per call
+  the grasps each phase simulated and the fullest the contact pool got.
+  """
+
+  def __init__(self, tm: TrialModel, batch_size: int, contacts_per_grasp: int = CONTACTS_PER_GRASP,
+               rows_per_grasp: int = ROWS_PER_GRASP):
+    self.batch_size = int(batch_size)
+    self.contacts_per_grasp, self.rows_per_grasp = int(contacts_per_grasp), int(rows_per_grasp)
+    self.trial = make_warp_trial(tm, self.batch_size, contacts_per_grasp, rows_per_grasp)
+    self._fns = {k: jax.jit(f) for k, f in _PHASES.items()}
+    self.log: list[dict] = []
+
+  def _pad(self, phase: str, x, n: int):
+    """A batch of ``n`` < batch_size inputs filled up: parked actions, or copies of the first state."""
+    extra = self.batch_size - n
+    if phase != "lift":
+      park = np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)
+      return np.concatenate([x, np.repeat(park[None], extra, 0)])
+    return {k: np.concatenate([v, np.repeat(v[:1], extra, 0)]) for k, v in x.items()}
+
+  def _empty(self, phase: str) -> dict:
+    """Zero-length outputs of ``phase`` (what a phase with no grasps left returns)."""
+    acts = jax.ShapeDtypeStruct((self.batch_size, 6), jnp.float32)
+    x = acts
+    if phase == "lift":
+      closed, _ = jax.eval_shape(self._fns["close"], self.trial, acts)
+      x = {"action": acts, **{k: closed[k] for k in STATE_FIELDS}}
+    res, _ = jax.eval_shape(self._fns[phase], self.trial, x)
+    return {k: np.zeros((0,) + tuple(v.shape[1:]), v.dtype) for k, v in res.items()}
+
+  def _run(self, phase: str, inputs: list[dict]) -> list[dict]:
+    """``multi._staged``'s runner: ``phase`` on each scene's inputs, in padded batches."""
+    fn, size = self._fns[phase], self.batch_size * self.contacts_per_grasp
+    keys = ("action",) + STATE_FIELDS if phase == "lift" else None
+    out = []
+    for x in inputs:
+      n = len(x["action"])
+      parts = []
+      for i in range(0, n, self.batch_size):
+        if keys:
+          chunk = {k: np.asarray(x[k])[i:i + self.batch_size] for k in keys}
+        else:
+          chunk = np.asarray(x["action"], np.float32)[i:i + self.batch_size]
+        m = min(self.batch_size, n - i)
+        res, peak = fn(self.trial, self._pad(phase, chunk, m) if m < self.batch_size else chunk)
+        slots, rows = (int(v) for v in np.asarray(peak))
+        self._peak = (max(self._peak[0], slots), max(self._peak[1], rows))
+        if slots > size or rows >= self.rows_per_grasp:
+          raise RuntimeError(
+              f"MuJoCo Warp ran out of room in the {phase} phase: {slots} contacts for {size} pool "
+              f"slots (batch {self.batch_size} x contacts_per_grasp {self.contacts_per_grasp}), "
+              f"{rows} constraint rows in one grasp for rows_per_grasp {self.rows_per_grasp}. "
+              f"Dropped contacts or rows would give wrong labels: raise the one that ran out "
+              f"(WarpLabeller arguments) and run again.")
+        parts.append({k: np.asarray(v)[:m] for k, v in res.items()})
+      out.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts
+                 else self._empty(phase))
+      self._counts[phase] = self._counts.get(phase, 0) + n
+    return out
+
+  def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
+    actions = np.asarray(actions, np.float32)
+    if actions.ndim != 2 or actions.shape[1] != 6:
+      raise ValueError(f"actions must be (N, 6), got {actions.shape}")
+    self._counts, self._peak = {}, (0, 0)
+    t0 = time.perf_counter()
+    if self.trial.early_exit:
+      res = _staged(self._run, [actions], self.trial)[0]
+    else:
+      res = _full(self._run, actions, self.trial)
+    self.log.append({"grasps": len(actions), "simulated": dict(self._counts), "peak_contacts": self._peak[0],
+                     "pool_slots": self.batch_size * self.contacts_per_grasp,
+                     "peak_rows_per_grasp": self._peak[1], "rows_per_grasp": self.rows_per_grasp,
+                     "seconds": time.perf_counter() - t0})
+    return res

@@ -1,0 +1,59 @@
+"""The MJX-Warp trial (``dggn_jax.sim.warp``) against C MuJoCo: same model, same labels.
+
+Runs on Warp's CPU device (warp-lang installed by the ``warp`` extra); skipped without warp-lang.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("warp")
+
+from dggn_jax.sim.reference import reference_trials  # noqa: E402
+from dggn_jax.sim.warp import WarpLabeller  # noqa: E402
+
+from test_sim import MIN_AGREEMENT, box_trials  # noqa: E402,F401 (a fixture: the box set, C and MJX-JAX labels)
+
+BATCH = 12  # not a divisor of the set: every phase's last batch is padded
+
+
+@pytest.fixture(scope="module")
+def warp_labels(box_trials):
+  tm, actions, _, ref = box_trials
+  full = WarpLabeller(tm, BATCH)
+  early = WarpLabeller(dataclasses.replace(tm, settings=tm.settings.replace(early_exit=True)), BATCH)
+  return tm, actions, ref, full(actions), full.log[-1], early(actions), early.log[-1]
+
+
+def test_warp_trial_agrees_with_c_mujoco(warp_labels):
+  tm, actions, ref, got, log, _, _ = warp_labels
+  assert log["simulated"] == {"placement": len(actions), "close": len(actions), "lift": len(actions)}
+  np.testing.assert_array_equal(got["in_collision"], ref["in_collision"])
+  finite = np.isfinite(actions).all(axis=1)
+  assert not got["valid"][~finite].any() and got["valid"][finite].mean() >= MIN_AGREEMENT
+  assert not got["success"][~got["valid"]].any() and not got["success"][got["in_collision"]].any()
+  assert np.mean(got["success"] == ref["success"]) >= MIN_AGREEMENT
+  assert got["success"][0] and not got["success"][1]  # the centred top grasp holds; 20 cm away fails
+  lifted = ref["success"] & got["success"]
+  np.testing.assert_allclose(got["object_rise"][lifted], ref["object_rise"][lifted], atol=0.01)
+
+
+def test_warp_early_exit_keeps_the_labels_and_simulates_less(warp_labels):
+  tm, actions, _, full, _, early, log = warp_labels
+  for k in ("success", "in_collision"):
+    np.testing.assert_array_equal(early[k], full[k])
+  sim = log["simulated"]
+  assert sim["placement"] == len(actions) > sim["close"] > sim["lift"] > 0
+  assert log["peak_contacts"] <= log["pool_slots"]
+
+
+def test_warp_labeller_checks_input_and_room(box_trials):
+  tm, actions, _, _ = box_trials
+  lab = WarpLabeller(tm, 4, contacts_per_grasp=1)
+  with pytest.raises(ValueError, match=r"\(N, 6\)"):
+    lab(actions[:, :5])
+  with pytest.raises(RuntimeError, match="contacts_per_grasp"):
+    lab(actions[:4] * 0 + np.array([0.0, 0.0, 0.03, np.pi, 0.0, 0.0], np.float32))  # driven into box and table
+  with pytest.raises(ValueError, match="must be >= 1"):
+    WarpLabeller(tm, 0)
