@@ -57,3 +57,27 @@ def test_warp_labeller_checks_input_and_room(box_trials):
     lab(actions[:4] * 0 + np.array([0.0, 0.0, 0.03, np.pi, 0.0, 0.0], np.float32))  # driven into box and table
   with pytest.raises(ValueError, match="must be >= 1"):
     WarpLabeller(tm, 0)
+
+
+def test_warp_label_job_writes_valid_shards_that_agree_with_c_mujoco(tmp_path):
+  """``dggn label --backend warp``'s job: the same grasps (same shard seeds) as the C MuJoCo job,
+  shards that pass the schema, labels that agree."""
+  from dggn_jax.data.schema import validate
+  from dggn_jax.data.shards import read_shard
+  from dggn_jax.sim.label import label_scenes
+  from test_label import JOB, SCENES, SETTINGS
+
+  warp = label_scenes(SCENES, tmp_path / "warp", SETTINGS, seed=7,
+                      job=dataclasses.replace(JOB, backend="warp", batch_size=16), progress=False)
+  c = label_scenes(SCENES, tmp_path / "c", SETTINGS, seed=7,
+                   job=dataclasses.replace(JOB, backend="mujoco", processes=1), progress=False)
+  agree = total = 0
+  for p_w, p_c in zip(warp, c):
+    a_w, meta = read_shard(p_w)
+    a_c, _ = read_shard(p_c)
+    validate(a_w, meta)
+    assert meta["job"]["backend"] == "warp"
+    np.testing.assert_array_equal(a_w["action"], a_c["action"])
+    agree += int(np.sum(a_w["label"] == a_c["label"]))
+    total += len(a_w["label"])
+  assert total > 0 and agree / total >= MIN_AGREEMENT, (agree, total)
