@@ -4,8 +4,9 @@
 scene's labels were made with) and runs a batch of (scene, action) rows, grouped by scene, on the
 chosen backend: ``mjx`` (``MultiSceneLabeller``: the rows of all scenes of one collision
 structure in full batches of one fixed shape, so one compiled program serves every planning step
-of every scene of that structure) or ``mujoco`` (the same trial in C MuJoCo,
-in-process for small groups, a process pool for large ones).
+of every scene of that structure), ``warp`` (``dggn_jax.sim.warp.WarpLabeller``, one per scene)
+or ``mujoco`` (the same trial in C MuJoCo, in-process for small groups, a process pool for large
+ones).
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ class SceneExecutor:
                row_size: int | None = None):
     """``batch_size``: grasps per MJX call; ``row_size``: grasps per row of one scene (default
     128 when it divides the batch, else the batch; see ``MultiSceneLabeller``)."""
-    if backend not in ("mjx", "mujoco"):
-      raise ValueError(f"backend must be 'mjx' or 'mujoco', got {backend!r}")
+    if backend not in ("mjx", "mujoco", "warp"):
+      raise ValueError(f"backend must be 'mjx', 'mujoco' or 'warp', got {backend!r}")
     if not scenes:
       raise ValueError("SceneExecutor needs at least one scene")
     self.backend, self.batch_size, self.processes = backend, int(batch_size), int(processes)
@@ -41,6 +42,7 @@ class SceneExecutor:
     self.scene_ids = [str(s[0]) for s in scenes]
     self._trials: list | None = None
     self._labeller = None
+    self._warp: dict = {}  # scene index -> WarpLabeller
 
   def _mjx(self):
     if self._labeller is None:
@@ -60,6 +62,11 @@ class SceneExecutor:
     if self.backend == "mjx":
       labeller = self._mjx()
       return labeller([self._trials[i]], [actions.astype(np.float32)])[0]
+    if self.backend == "warp":
+      if i not in self._warp:
+        from dggn_jax.sim.warp import WarpLabeller
+        self._warp[i] = WarpLabeller(self.models[i], self.batch_size)
+      return self._warp[i](actions.astype(np.float32))
     if len(actions) < _POOL_MIN_ROWS or self.processes == 1:
       return reference_trials(self.models[i], actions)
     return run_reference(self.models[i], actions, processes=self.processes or None)
