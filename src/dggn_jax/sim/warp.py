@@ -34,10 +34,11 @@ from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
 from dggn_jax.sim.trial import MjxTrial, _CARRIED, _place, _pose, _state_ok, lift_profile, outcome
 
 # Contact slots per grasp in the batch's pool and constraint rows per grasp, by default. The
-# 9-piece test bowl's trials (32 grasps, LABEL_SETTINGS, on CPU) used at most 13 contacts a grasp
-# on average and 182 rows in one grasp; the pool is shared, so a crowded grasp borrows from others.
-CONTACTS_PER_GRASP = 48
-ROWS_PER_GRASP = 512
+# placement check is the crowded phase: at the appendix's noise most poses sink the palm into
+# several pieces (cup_000, 64 grasps: 60 contacts a grasp on average, 338 rows in one grasp);
+# the pool is shared, so a crowded grasp borrows from the others.
+CONTACTS_PER_GRASP = 128
+ROWS_PER_GRASP = 768
 
 
 def _warp_available() -> bool:
