@@ -187,7 +187,10 @@ def _full(run, actions: np.ndarray, mt: MjxTrial) -> dict:
   return {k: np.asarray(getattr(res, k)) for k in RESULT_FIELDS}
 
 
-_PHASES = {"placement": _placement, "close": _close, "lift": _lift}
+# One jitted program per phase for the process: trials whose models have the same structure and
+# array shapes (e.g. two scenes of one object, or the planner's and the labeller's trial of a
+# scene) share the compiled programs.
+_PHASES = {"placement": jax.jit(_placement), "close": jax.jit(_close), "lift": jax.jit(_lift)}
 
 
 class WarpLabeller:
@@ -205,7 +208,7 @@ class WarpLabeller:
     self.batch_size = int(batch_size)
     self.contacts_per_grasp, self.rows_per_grasp = int(contacts_per_grasp), int(rows_per_grasp)
     self.trial = make_warp_trial(tm, self.batch_size, contacts_per_grasp, rows_per_grasp)
-    self._fns = {k: jax.jit(f) for k, f in _PHASES.items()}
+    self._fns = _PHASES
     self.log: list[dict] = []
 
   def _pad(self, phase: str, x, n: int):
