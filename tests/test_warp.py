@@ -53,8 +53,11 @@ def test_warp_labeller_checks_input_and_room(box_trials):
   lab = WarpLabeller(tm, 4, contacts_per_grasp=1)
   with pytest.raises(ValueError, match=r"\(N, 6\)"):
     lab(actions[:, :5])
-  with pytest.raises(RuntimeError, match="contacts_per_grasp"):
-    lab(actions[:4] * 0 + np.array([0.0, 0.0, 0.03, np.pi, 0.0, 0.0], np.float32))  # driven into box and table
+  deep = np.tile(np.array([[0.0, 0.0, 0.03, np.pi, 0.0, 0.0]], np.float32), (4, 1))  # into box and table
+  with pytest.raises(RuntimeError, match=r"\d+ contacts for 4 pool slots"):
+    lab(deep)
+  with pytest.raises(RuntimeError, match=r"\d+ constraint rows in one grasp for rows_per_grasp 8"):
+    WarpLabeller(tm, 4, rows_per_grasp=8)(deep)
   with pytest.raises(ValueError, match="must be >= 1"):
     WarpLabeller(tm, 0)
 
