@@ -155,7 +155,7 @@ def main() -> int:
     mjx_rate = timed / statistics.median(times)
     if args.backend == "warp":
       phases = labeller.log[-1]["simulated"]
-      pool = {k: labeller.log[-1][k] for k in ("peak_contacts", "pool_slots")}
+      pool = {k: labeller.log[-1][k] for k in ("batched", "peak_contacts", "pool_slots")}
     else:
       phases = labeller._staged.log[-1]["simulated"] if labeller._staged else None  # early_exit
       pool = None

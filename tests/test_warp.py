@@ -22,7 +22,8 @@ BATCH = 12  # not a divisor of the set: every phase's last batch is padded
 def warp_labels(box_trials):
   tm, actions, _, ref = box_trials
   full = WarpLabeller(tm, BATCH)
-  early = WarpLabeller(dataclasses.replace(tm, settings=tm.settings.replace(early_exit=True)), BATCH)
+  # Batches of at most 16, remainders in 4, 8 or 16: every program size and the padding rule run.
+  early = WarpLabeller(dataclasses.replace(tm, settings=tm.settings.replace(early_exit=True)), 16, min_batch=4)
   return tm, actions, ref, full(actions), full.log[-1], early(actions), early.log[-1]
 
 
@@ -43,8 +44,11 @@ def test_warp_early_exit_keeps_the_labels_and_simulates_less(warp_labels):
   tm, actions, _, full, _, early, log = warp_labels
   for k in ("success", "in_collision"):
     np.testing.assert_array_equal(early[k], full[k])
-  sim = log["simulated"]
+  sim, batched = log["simulated"], log["batched"]
   assert sim["placement"] == len(actions) > sim["close"] > sim["lift"] > 0
+  for phase, n in sim.items():  # a remainder runs in the smallest batch that holds it
+    assert n <= batched[phase] <= 2 * n + 4, (phase, n, batched[phase])
+  assert batched["lift"] < 16 or sim["lift"] > 8
   assert log["peak_contacts"] <= log["pool_slots"]
 
 

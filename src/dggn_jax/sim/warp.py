@@ -193,27 +193,54 @@ def _full(run, actions: np.ndarray, mt: MjxTrial) -> dict:
 _PHASES = {"placement": jax.jit(_placement), "close": jax.jit(_close), "lift": jax.jit(_lift)}
 
 
+MIN_BATCH = 128  # the smallest batch a phase's last, partial batch is run at (see WarpLabeller)
+
+
+def batch_sizes(batch_size: int, min_batch: int) -> list[int]:
+  """The batch sizes a WarpLabeller runs: min_batch * 2**k below batch_size, and batch_size."""
+  sizes, b = [], max(1, min(int(min_batch), int(batch_size)))
+  while b < batch_size:
+    sizes.append(b)
+    b *= 2
+  return sizes + [int(batch_size)]
+
+
 class WarpLabeller:
-  """Labels actions (N, 6) of one trial model on MJX-Warp in fixed batches of ``batch_size``.
+  """Labels actions (N, 6) of one trial model on MJX-Warp in batches of at most ``batch_size``.
 
   The drop-in peer of ``label.BatchLabeller`` (same call, same result fields). With
   ``TrialSettings.early_exit`` each phase's batches hold only the undecided grasps (``multi.
-  _staged``); without it every grasp runs every phase. Each phase is one jitted program (its
-  last batch padded: parked actions, or copies of the first state). ``log`` records per call
-  the grasps each phase simulated and the fullest the contact pool got.
+  _staged``); without it every grasp runs every phase. A phase runs full batches and then its
+  remainder in the smallest of ``batch_sizes(batch_size, min_batch)`` that holds it (padded:
+  parked actions, or copies of the first state), so a scene's few hundred grasps that are still
+  undecided after placement do not pay for a whole batch; each size is one compiled program per
+  phase (and one contact pool: ``contacts_per_grasp`` slots per grasp of the batch). ``log``
+  records per call the grasps each phase simulated and the fullest the pool and rows got.
   """
 
   def __init__(self, tm: TrialModel, batch_size: int, contacts_per_grasp: int = CONTACTS_PER_GRASP,
-               rows_per_grasp: int = ROWS_PER_GRASP):
+               rows_per_grasp: int = ROWS_PER_GRASP, min_batch: int = MIN_BATCH):
+    if batch_size < 1 or min_batch < 1:
+      raise ValueError(f"batch_size and min_batch must be >= 1, got {batch_size}, {min_batch}")
     self.batch_size = int(batch_size)
     self.contacts_per_grasp, self.rows_per_grasp = int(contacts_per_grasp), int(rows_per_grasp)
-    self.trial = make_warp_trial(tm, self.batch_size, contacts_per_grasp, rows_per_grasp)
+    self.sizes = batch_sizes(self.batch_size, min_batch)
+    self._tm = tm
+    self._trials: dict[int, MjxTrial] = {}
+    self.trial = self._trial(self.batch_size)
     self._fns = _PHASES
     self.log: list[dict] = []
 
-  def _pad(self, phase: str, x, n: int):
-    """A batch of ``n`` < batch_size inputs filled up: parked actions, or copies of the first state."""
-    extra = self.batch_size - n
+  def _trial(self, size: int) -> MjxTrial:
+    """The trial whose data templates hold a contact pool for ``size`` grasps (built once)."""
+    if size not in self._trials:
+      self._trials[size] = make_warp_trial(self._tm, size, self.contacts_per_grasp, self.rows_per_grasp)
+    return self._trials[size]
+
+  @staticmethod
+  def _pad(phase: str, x, n: int, size: int):
+    """A batch of ``n`` < size inputs filled up: parked actions, or copies of the first state."""
+    extra = size - n
     if phase != "lift":
       park = np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)
       return np.concatenate([x, np.repeat(park[None], extra, 0)])
@@ -231,7 +258,7 @@ class WarpLabeller:
 
   def _run(self, phase: str, inputs: list[dict]) -> list[dict]:
     """``multi._staged``'s runner: ``phase`` on each scene's inputs, in padded batches."""
-    fn, size = self._fns[phase], self.batch_size * self.contacts_per_grasp
+    fn = self._fns[phase]
     keys = ("action",) + STATE_FIELDS if phase == "lift" else None
     out = []
     for x in inputs:
@@ -243,33 +270,39 @@ class WarpLabeller:
         else:
           chunk = np.asarray(x["action"], np.float32)[i:i + self.batch_size]
         m = min(self.batch_size, n - i)
-        res, peak = fn(self.trial, self._pad(phase, chunk, m) if m < self.batch_size else chunk)
-        slots, rows = (int(v) for v in np.asarray(peak))
-        self._peak = (max(self._peak[0], slots), max(self._peak[1], rows))
-        if slots > size or rows >= self.rows_per_grasp:
-          raise RuntimeError(
-              f"MuJoCo Warp ran out of room in the {phase} phase: {slots} contacts for {size} pool "
-              f"slots (batch {self.batch_size} x contacts_per_grasp {self.contacts_per_grasp}), "
-              f"{rows} constraint rows in one grasp for rows_per_grasp {self.rows_per_grasp}. "
-              f"Dropped contacts or rows would give wrong labels: raise the one that ran out "
-              f"(WarpLabeller arguments) and run again.")
+        size = next(b for b in self.sizes if b >= m)
+        res, peak = fn(self._trial(size), self._pad(phase, chunk, m, size) if m < size else chunk)
+        self._check_room(phase, size, *(int(v) for v in np.asarray(peak)))
         parts.append({k: np.asarray(v)[:m] for k, v in res.items()})
       out.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts
                  else self._empty(phase))
       self._counts[phase] = self._counts.get(phase, 0) + n
     return out
 
+  def _check_room(self, phase: str, size: int, slots: int, rows: int) -> None:
+    pool = size * self.contacts_per_grasp
+    self._peak = (max(self._peak[0], slots), max(self._peak[1], rows))
+    self._runs[phase] = self._runs.get(phase, 0) + size
+    if slots > pool or rows >= self.rows_per_grasp:
+      raise RuntimeError(
+          f"MuJoCo Warp ran out of room in the {phase} phase: {slots} contacts for {pool} pool "
+          f"slots (batch {size} x contacts_per_grasp {self.contacts_per_grasp}), "
+          f"{rows} constraint rows in one grasp for rows_per_grasp {self.rows_per_grasp}. "
+          f"Dropped contacts or rows would give wrong labels: raise the one that ran out "
+          f"(WarpLabeller arguments) and run again.")
+
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
     actions = np.asarray(actions, np.float32)
     if actions.ndim != 2 or actions.shape[1] != 6:
       raise ValueError(f"actions must be (N, 6), got {actions.shape}")
-    self._counts, self._peak = {}, (0, 0)
+    self._counts, self._runs, self._peak = {}, {}, (0, 0)
     t0 = time.perf_counter()
     if self.trial.early_exit:
       res = _staged(self._run, [actions], self.trial)[0]
     else:
       res = _full(self._run, actions, self.trial)
-    self.log.append({"grasps": len(actions), "simulated": dict(self._counts), "peak_contacts": self._peak[0],
+    self.log.append({"grasps": len(actions), "simulated": dict(self._counts),
+                     "batched": dict(self._runs), "peak_contacts": self._peak[0],
                      "pool_slots": self.batch_size * self.contacts_per_grasp,
                      "peak_rows_per_grasp": self._peak[1], "rows_per_grasp": self.rows_per_grasp,
                      "seconds": time.perf_counter() - t0})
