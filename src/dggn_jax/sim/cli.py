@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 from dggn_jax.io import read_json
+from dggn_jax.sim.settings import BACKENDS
 
 
 def _workdir_scenes(workdir: Path, objects_dir, splits=None):
@@ -141,7 +142,7 @@ def register(subparsers) -> None:
                  "objects share compiled trials (the paper recipe: 13 19 25 33)")
   p.add_argument("--batch-size", type=int, default=1024)
   p.add_argument("--settings", choices=("label", "reference"), default="label")
-  p.add_argument("--backend", choices=("mjx", "mujoco", "warp"), default="mjx",
+  p.add_argument("--backend", choices=BACKENDS, default="mjx",
                  help="mjx: batched MJX-JAX on the accelerator; mujoco: the same trial in C MuJoCo on "
                  "CPU processes (faster on a CPU-only machine); warp: MJX's Warp implementation "
                  "(NVIDIA GPUs; needs pip install 'dggn_jax[warp]')")

@@ -18,7 +18,7 @@ import numpy as np
 from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.model import TrialModel, build_trial_model
 from dggn_jax.sim.reference import reference_trials, run_reference
-from dggn_jax.sim.settings import TrialSettings
+from dggn_jax.sim.settings import BACKENDS, TrialSettings
 
 _POOL_MIN_ROWS = 64  # below this a process pool costs more than it saves
 
@@ -31,8 +31,8 @@ class SceneExecutor:
                row_size: int | None = None):
     """``batch_size``: grasps per MJX call; ``row_size``: grasps per row of one scene (default
     128 when it divides the batch, else the batch; see ``MultiSceneLabeller``)."""
-    if backend not in ("mjx", "mujoco", "warp"):
-      raise ValueError(f"backend must be 'mjx', 'mujoco' or 'warp', got {backend!r}")
+    if backend not in BACKENDS:
+      raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if not scenes:
       raise ValueError("SceneExecutor needs at least one scene")
     self.backend, self.batch_size, self.processes = backend, int(batch_size), int(processes)

@@ -31,7 +31,7 @@ from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import run_reference
 from dggn_jax.sim.seeds import POS_STD, ROT_STD, antipodal_seeds, balanced_selection, perturb
-from dggn_jax.sim.settings import LABEL_SETTINGS, TrialSettings
+from dggn_jax.sim.settings import BACKENDS, LABEL_SETTINGS, TrialSettings
 from dggn_jax.sim.multi import MultiSceneLabeller, group_by_structure
 from dggn_jax.sim.trial import TrialResult, make_mjx_trial, trial
 
@@ -43,9 +43,6 @@ POOL_MIN_SCENES = 8  # fewer scenes are prepared in-process: a spawn pool's star
 # many full calls, so a killed job loses at most a chunk in flight, not a whole group (58 scenes
 # of vr101 took 6 minutes on an H100). All chunks of a group share its one compiled program.
 CHUNK_CALLS = 4
-
-
-BACKENDS = ("mjx", "mujoco", "warp")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,6 +14,8 @@ import math
 
 import mujoco
 
+# Who runs the trial: MJX-JAX ("mjx"), C MuJoCo ("mujoco"), MJX's Warp implementation ("warp").
+BACKENDS = ("mjx", "mujoco", "warp")
 # The model numeric (ours, not MJX's) that carries max_plane_pairs to dggn_jax.sim.collide.
 PLANE_PAIRS = "dggn_max_plane_pairs"
 _SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
