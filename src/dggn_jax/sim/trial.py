@@ -212,52 +212,83 @@ def _place(mt: MjxTrial, d, pos, quat):
                    mocap_quat=quat[None], ctrl=jnp.zeros_like(d.ctrl))
 
 
-def _run(mt: MjxTrial, d, ok, targets):
-  """Step ``d`` once per mocap target height in ``targets``; ok &= every state finite and slow."""
+def _no_usage(d) -> jax.Array:
+  return jnp.zeros(0, jnp.int32)
+
+
+def _run(mt: MjxTrial, d, ok, targets, usage=_no_usage):
+  """Step ``d`` once per mocap target height in ``targets``; ok &= every state finite and slow.
+  Also returns the element-wise max over the steps of ``usage(d)`` (an int array; by default
+  none: the Warp trial records its contact and constraint use with it)."""
 
   def step(carry, target_z):
-    d, ok = carry
+    d, ok, peak = carry
     d = d.replace(mocap_pos=d.mocap_pos.at[0, 2].set(target_z))
     d = mjx.step(mt.model, d)
-    return (d, ok & _state_ok(d, mt.max_speed)), None
+    return (d, ok & _state_ok(d, mt.max_speed), jnp.maximum(peak, usage(d))), None
 
-  (d, ok), _ = jax.lax.scan(step, (d, ok), targets)
-  return d, ok
+  (d, ok, peak), _ = jax.lax.scan(step, (d, ok, jnp.zeros_like(usage(d))), targets)
+  return d, ok, peak
+
+
+def pad_object_contacts(mt: MjxTrial, dist, geom, finger: int) -> jax.Array:
+  """Per contact (dist, geom pairs): finger pad ``finger`` touches the object (distance < 0)."""
+  obj = jnp.array(mt.object_geom_mask)
+  g1, g2 = geom[:, 0], geom[:, 1]
+  return (((g1 == finger) & obj[g2]) | ((g2 == finger) & obj[g1])) & (dist < 0.0)
+
+
+def gripper_penetrations(mt: MjxTrial, dist, geom) -> jax.Array:
+  """Per contact: a gripper geom penetrates deeper than ``collision_depth`` (``in_collision``)."""
+  grip = jnp.array(mt.gripper_geom_mask)
+  return (grip[geom[:, 0]] | grip[geom[:, 1]]) & (dist < -mt.collision_depth)
 
 
 def _pads_touch_object(mt: MjxTrial, d) -> jax.Array:
   """Both finger pads touch the object (a pad-object contact with distance < 0) in ``d``."""
-  obj_mask = jnp.array(mt.object_geom_mask)
   dist, geom = _contacts(d)
-  g1, g2 = geom[:, 0], geom[:, 1]
-  touching = dist < 0.0
+  return (jnp.any(pad_object_contacts(mt, dist, geom, mt.finger_geoms[0]))
+          & jnp.any(pad_object_contacts(mt, dist, geom, mt.finger_geoms[1])))
 
-  def pad_touches(finger):
-    pair = ((g1 == finger) & obj_mask[g2]) | ((g2 == finger) & obj_mask[g1])
-    return jnp.any(pair & touching)
 
-  return pad_touches(mt.finger_geoms[0]) & pad_touches(mt.finger_geoms[1])
+def placed_check(mt: MjxTrial, action: jax.Array):
+  """(finite, data): ``mjx.forward`` of the check model with the open gripper at the action."""
+  finite, pos, quat = _pose(action)
+  return finite, mjx.forward(mt.check_model, _place(mt, mt.check_data0, pos, quat))
+
+
+def closed(mt: MjxTrial, action: jax.Array, usage=_no_usage):
+  """(data, ok, peak usage) after placing the open gripper and closing for ``close_steps``."""
+  _, pos, quat = _pose(action)
+  d = _place(mt, mt.data0, pos, quat)
+  ok = _state_ok(d, mt.max_speed)
+  d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
+  return _run(mt, d, ok, jnp.full((mt.close_steps,), pos[2]), usage)
+
+
+def lifted(mt: MjxTrial, action: jax.Array, state: TrialState, usage=_no_usage):
+  """(data, ok, object rise, peak usage) after restoring ``state``, lifting and holding."""
+  _, pos, _ = _pose(action)
+  d = mt.data0.replace(**{k: getattr(state, k) for k in _CARRIED})
+  z0 = pos[2]
+  d, ok, p1 = _run(mt, d, state.ok, z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height)), usage)
+  d, ok, p2 = _run(mt, d, ok, jnp.full((mt.hold_steps,), z0 + mt.lift_height), usage)
+  rise = d.qpos[mt.object_qposadr + 2] - mt.data0.qpos[mt.object_qposadr + 2]
+  return d, ok, rise, jnp.maximum(p1, p2)
 
 
 @_collisions
 def placement(mt: MjxTrial, action: jax.Array) -> tuple[jax.Array, jax.Array]:
   """Phase 1 (one ``mjx.forward`` of the check model): (finite, in_collision) of the action."""
-  finite, pos, quat = _pose(action)
-  grip_mask = jnp.array(mt.gripper_geom_mask)
-  dist, geom = _contacts(mjx.forward(mt.check_model, _place(mt, mt.check_data0, pos, quat)))
-  involves_gripper = grip_mask[geom[:, 0]] | grip_mask[geom[:, 1]]
-  return finite, jnp.any(involves_gripper & (dist < -mt.collision_depth))
+  finite, d = placed_check(mt, action)
+  return finite, jnp.any(gripper_penetrations(mt, *_contacts(d)))
 
 
 @_collisions
 def close_phase(mt: MjxTrial, action: jax.Array) -> tuple[TrialState, jax.Array]:
   """Phase 2: place the open gripper, close for ``close_steps``. Returns the state to lift from
   and whether both pads then touch the object (``engaged``: without it no lift can succeed)."""
-  _, pos, quat = _pose(action)
-  d = _place(mt, mt.data0, pos, quat)
-  ok = _state_ok(d, mt.max_speed)
-  d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
-  d, ok = _run(mt, d, ok, jnp.full((mt.close_steps,), pos[2]))
+  d, ok, _ = closed(mt, action)
   state = TrialState(**{k: getattr(d, k) for k in _CARRIED}, ok=ok)
   return state, _pads_touch_object(mt, d)
 
@@ -267,12 +298,7 @@ def lift_phase(mt: MjxTrial, action: jax.Array, state: TrialState) -> tuple[jax.
   """Phase 3: from the closed state, lift by ``lift_height`` and hold. Returns (ok, held, rise):
   every state finite and slow (from the start of the trial), both pads on the object at the end,
   the object frame's rise (m)."""
-  _, pos, _ = _pose(action)
-  d = mt.data0.replace(**{k: getattr(state, k) for k in _CARRIED})
-  z0 = pos[2]
-  d, ok = _run(mt, d, state.ok, z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height)))
-  d, ok = _run(mt, d, ok, jnp.full((mt.hold_steps,), z0 + mt.lift_height))
-  rise = d.qpos[mt.object_qposadr + 2] - mt.data0.qpos[mt.object_qposadr + 2]
+  d, ok, rise, _ = lifted(mt, action, state)
   return ok, _pads_touch_object(mt, d), rise
 
 

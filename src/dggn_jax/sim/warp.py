@@ -3,7 +3,8 @@ Warp's CPU device runs the same code for development and tests).
 
 Same protocol, settings and outcome as ``dggn_jax.sim.trial`` (read its docstring), on the same
 ``TrialModel``; only the implementation of MuJoCo underneath differs. The trial's own steps are
-shared with the JAX trial (``trial._pose``, ``_place``, ``_run``, ``outcome``). What differs:
+shared with the JAX trial (``trial.placed_check``, ``closed``, ``lifted``, the contact rules
+``gripper_penetrations`` and ``pad_object_contacts``, ``outcome``). What differs:
 
 * **Contacts are one pool for the whole batch.** MuJoCo Warp keeps every world's contacts in one
   array of ``naconmax`` slots tagged by world id, so the contact questions of the trial (does the
@@ -31,7 +32,8 @@ import numpy as np
 from dggn_jax.mjx_import import mjx
 from dggn_jax.sim.model import PARK_POS, TrialModel
 from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
-from dggn_jax.sim.trial import MjxTrial, _CARRIED, _place, _pose, _state_ok, lift_profile, outcome
+from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_penetrations, lifted,
+                                outcome, pad_object_contacts, placed_check)
 
 # Contact slots per grasp in the batch's pool and constraint rows per grasp, by default. The
 # placement check is the crowded phase: at the appendix's noise most poses sink the palm into
@@ -104,78 +106,36 @@ def _per_world(d, hit: jax.Array, batch: int) -> jax.Array:
 
 def _pads_touch_object(mt: MjxTrial, d, batch: int) -> jax.Array:
   _, dist, geom, _, _ = _pool(d)
-  obj = jnp.array(mt.object_geom_mask)
-  g1, g2 = geom[:, 0], geom[:, 1]
-
-  def pad(finger):
-    pair = ((g1 == finger) & obj[g2]) | ((g2 == finger) & obj[g1])
-    return _per_world(d, pair & (dist < 0.0), batch)
-
-  return pad(mt.finger_geoms[0]) & pad(mt.finger_geoms[1])
+  return (_per_world(d, pad_object_contacts(mt, dist, geom, mt.finger_geoms[0]), batch)
+          & _per_world(d, pad_object_contacts(mt, dist, geom, mt.finger_geoms[1]), batch))
 
 
 def _usage(d) -> jax.Array:
-  """(2,) int: pool slots the step asked for (all worlds), constraint rows of this world."""
-  return jnp.stack([_pool(d)[0], d._impl.nefc.reshape(-1)[0]]).astype(jnp.int32)
-
-
-def _steps(mt: MjxTrial, d, ok, targets):
-  """``trial._run`` on Warp data, also returning the largest ``_usage`` of any step."""
-
-  def step(carry, target_z):
-    d, ok, peak = carry
-    d = d.replace(mocap_pos=d.mocap_pos.at[0, 2].set(target_z))
-    d = mjx.step(mt.model, d)
-    return (d, ok & _state_ok(d, mt.max_speed), jnp.maximum(peak, _usage(d))), None
-
-  (d, ok, peak), _ = jax.lax.scan(step, (d, ok, jnp.zeros(2, jnp.int32)), targets)
-  return d, ok, peak
+  """(2,) int: pool slots the step asked for (all worlds), most constraint rows of a world."""
+  return jnp.stack([_pool(d)[0], jnp.max(d._impl.nefc)]).astype(jnp.int32)
 
 
 def _placement(mt: MjxTrial, actions):
-  batch = actions.shape[0]
-
-  def one(action):
-    finite, pos, quat = _pose(action)
-    return finite, mjx.forward(mt.check_model, _place(mt, mt.check_data0, pos, quat))
-
-  finite, d = jax.vmap(one)(actions)
+  finite, d = jax.vmap(lambda a: placed_check(mt, a))(actions)
   _, dist, geom, _, _ = _pool(d)
-  grip = jnp.array(mt.gripper_geom_mask)
-  hit = (grip[geom[:, 0]] | grip[geom[:, 1]]) & (dist < -mt.collision_depth)
-  return {"finite": finite, "in_collision": _per_world(d, hit, batch)}, jnp.stack([_pool(d)[0], jnp.max(d._impl.nefc)]).astype(jnp.int32)
+  in_collision = _per_world(d, gripper_penetrations(mt, dist, geom), actions.shape[0])
+  return {"finite": finite, "in_collision": in_collision}, _usage(d)
 
 
 def _close(mt: MjxTrial, actions):
-  batch = actions.shape[0]
-
-  def one(action):
-    _, pos, quat = _pose(action)
-    d = _place(mt, mt.data0, pos, quat)
-    ok = _state_ok(d, mt.max_speed)
-    d = d.replace(ctrl=jnp.full_like(d.ctrl, mt.finger_travel))
-    return _steps(mt, d, ok, jnp.full((mt.close_steps,), pos[2]))
-
-  d, ok, peak = jax.vmap(one)(actions)
+  d, ok, peak = jax.vmap(lambda a: closed(mt, a, _usage))(actions)
   out = {k: getattr(d, k) for k in _CARRIED}
-  out.update(ok=ok, engaged=_pads_touch_object(mt, d, batch))
+  out.update(ok=ok, engaged=_pads_touch_object(mt, d, actions.shape[0]))
   return out, jnp.max(peak, 0)
 
 
 def _lift(mt: MjxTrial, inputs):
-  batch = inputs["action"].shape[0]
-
   def one(x):
-    _, pos, _ = _pose(x["action"])
-    d = mt.data0.replace(**{k: x[k] for k in _CARRIED})
-    z0 = pos[2]
-    d, ok, p1 = _steps(mt, d, x["ok"], z0 + jnp.asarray(lift_profile(mt.lift_steps, mt.lift_height)))
-    d, ok, p2 = _steps(mt, d, ok, jnp.full((mt.hold_steps,), z0 + mt.lift_height))
-    rise = d.qpos[mt.object_qposadr + 2] - mt.data0.qpos[mt.object_qposadr + 2]
-    return d, ok, rise, jnp.maximum(p1, p2)
+    return lifted(mt, x["action"], TrialState(**{k: x[k] for k in STATE_FIELDS}), _usage)
 
   d, ok, rise, peak = jax.vmap(one)(inputs)
-  return {"ok": ok, "held": _pads_touch_object(mt, d, batch), "rise": rise}, jnp.max(peak, 0)
+  held = _pads_touch_object(mt, d, inputs["action"].shape[0])
+  return {"ok": ok, "held": held, "rise": rise}, jnp.max(peak, 0)
 
 
 def _full(run, actions: np.ndarray, mt: MjxTrial) -> dict:
