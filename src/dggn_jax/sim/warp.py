@@ -16,6 +16,11 @@ shared with the JAX trial (``trial.placed_check``, ``closed``, ``lifted``, the c
   close, lift, through ``multi._staged``, which drops decided grasps between phases when the
   settings ask for it; otherwise every grasp runs every phase and the labels are the full
   trial's.
+* **One device.** The JAX labellers spread a batch over every local device (``jax.sharding``);
+  this one runs on the first, because MJX-Warp cannot yet be sharded (its FFI calls take the first
+  visible device and the contact pool is one flat array; upstream: google-deepmind/mujoco#2837).
+  On a machine with several GPUs, run one labelling process per GPU: ``CUDA_VISIBLE_DEVICES=i
+  dggn label --backend warp --shard i/N ...`` (disjoint scenes, one output directory).
 
 Requires the optional ``warp-lang`` package (``pip install 'dggn_jax[warp]'``); ``WarpLabeller``
 raises an ImportError that says so when it is missing.
