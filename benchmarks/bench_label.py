@@ -2,7 +2,8 @@
 
 Per object (one per category): antipodal seeds -> appendix perturbations -> one batch of
 ``--batch`` trials, timed after a separate compile call (median of ``--repeats``). In the same run:
-the C MuJoCo trial over all cores (multiprocessing) at the same settings, and at the reference
+the C MuJoCo trial over all cores (multiprocessing) at the same settings on grasps drawn from the
+actions MJX was timed on (its pool's worker start-up timed apart, ``c_pool_startup_s``), and at the reference
 settings (2 ms, Newton, 100 iterations) as the label ground truth; agreement = fraction of equal
 labels between MJX at the labelling settings and C at the reference settings, on a mixed sample
 (half near the seeds, 1 cm / 5 deg, where successes are common; half with the appendix's
@@ -60,7 +61,7 @@ def main() -> int:
                        "to gain (it packs the undecided grasps of all of them into fewer batches)")
   ap.add_argument("--agree", type=int, default=600, help="grasps per object for the agreement check")
   ap.add_argument("--cpu-grasps", type=int, default=0,
-                  help="C timing sample per object (default: 100 per core, so pool start-up is amortised)")
+                  help="C timing sample per object, drawn from the MJX-timed actions (default: 200 per core)")
   ap.add_argument("--objects", type=int, default=None, help="limit the number of objects")
   ap.add_argument("--categories", nargs="*", default=None, help="only these categories")
   ap.add_argument("--skip-label", action="store_true",
@@ -81,7 +82,7 @@ def main() -> int:
   from dggn_jax.scene import ObjectPose
   from dggn_jax.sim.label import BatchLabeller
   from dggn_jax.sim.model import build_trial_model
-  from dggn_jax.sim.reference import run_reference
+  from dggn_jax.sim.reference import ReferencePool
   from dggn_jax.sim.seeds import antipodal_seeds, perturb
   from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
   from dggn_jax.sim.trial import make_mjx_trial
@@ -167,15 +168,24 @@ def main() -> int:
     far, _ = perturb(seeds, math.ceil(half / len(seeds)), rng)
     sample = np.concatenate([near[:half], far[:half]]).astype(np.float32)
     mjx_lab = labeller(sample)["success"]  # same compiled batch (padded): no second compile
-    t0 = time.perf_counter()
-    ref = run_reference(tm_ref, sample, processes=cores)
-    c_ref_rate = len(sample) / (time.perf_counter() - t0)
-    n_cpu = args.cpu_grasps or max(len(sample), 100 * cores)
-    t0 = time.perf_counter()
-    c_fast = run_reference(tm, np.resize(sample, (n_cpu, 6)), processes=cores)
-    c_rate = n_cpu / (time.perf_counter() - t0)
+    # C MuJoCo on warm pools (worker start-up timed apart): the reference settings on the agreement
+    # sample (the labels' ground truth), and the labelling settings on grasps drawn from the very
+    # actions MJX was timed on (the speed peer: same work, same settings).
+    with ReferencePool(tm_ref, cores) as c_pool:
+      c_startup = c_pool.startup_s
+      t0 = time.perf_counter()
+      ref = c_pool(sample)
+      c_ref_rate = len(sample) / (time.perf_counter() - t0)
+    n_cpu = args.cpu_grasps or 200 * cores
+    c_actions = actions[rng.choice(len(actions), n_cpu, replace=n_cpu > len(actions))]
+    with ReferencePool(tm, cores) as c_pool:
+      c_startup = max(c_startup, c_pool.startup_s)
+      t0 = time.perf_counter()
+      c_fast = c_pool(c_actions)
+      c_rate = n_cpu / (time.perf_counter() - t0)
+      c_sample = c_pool(sample)["success"]
     agree = mjx_lab == ref["success"]
-    agree_c = c_fast["success"][:len(sample)] == ref["success"] if n_cpu >= len(sample) else None
+    agree_c = c_sample == ref["success"]
     row = {
         "config": config, "settings": settings.to_dict(), "category": category, "object": asset.name, "pieces": len(asset.pieces),
         "piece_vertices": [len(p) for p in asset.pieces], "batch": args.batch, "timed_grasps": timed,
@@ -183,13 +193,15 @@ def main() -> int:
         "mjx_success_rate": float(np.mean(res["success"])),
         "mjx_invalid_rate": float(1 - np.mean(res["valid"])),
         "mjx_in_collision_rate": float(np.mean(res["in_collision"])),
-        "c_all_cores_grasps_per_s": c_rate, "c_reference_all_cores_grasps_per_s": c_ref_rate,
+        "c_all_cores_grasps_per_s": c_rate, "c_timed_grasps": n_cpu,
+        "c_success_rate": float(np.mean(c_fast["success"])), "c_pool_startup_s": c_startup,
+        "c_reference_all_cores_grasps_per_s": c_ref_rate,
         "speedup_vs_c_all_cores": mjx_rate / c_rate,
         "agreement_sample": len(sample), "agreement": float(agree.mean()),
         "agreement_near": float(agree[:half].mean()), "agreement_appendix": float(agree[half:].mean()),
         "reference_success_rate_near": float(ref["success"][:half].mean()),
         "reference_success_rate_appendix": float(ref["success"][half:].mean()),
-        "c_label_settings_vs_reference_agreement": None if agree_c is None else float(agree_c.mean()),
+        "c_label_settings_vs_reference_agreement": float(agree_c.mean()),
     }
     rows.append(row)
     print(json.dumps(row), flush=True)

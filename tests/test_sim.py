@@ -10,7 +10,7 @@ from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.label import BatchLabeller
 from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.primitives import box_asset
-from dggn_jax.sim.reference import reference_trials, run_reference
+from dggn_jax.sim.reference import ReferencePool, reference_trials, run_reference
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.settings import TrialSettings
 from dggn_jax.sim.trial import make_mjx_trial
@@ -114,3 +114,12 @@ def test_multiprocessing_reference_equals_serial(box_trials):
   par = run_reference(tm, actions[:12], processes=2, chunk=4)
   for k in ("success", "valid", "in_collision", "held"):
     np.testing.assert_array_equal(par[k], ref[k][:12])
+  with ReferencePool(tm, 2, chunk=3) as pool:  # a pool kept up: calls in any order, any size
+    assert pool.startup_s > 0
+    back = pool(actions[11::-1])
+    none = pool(np.zeros((0, 6)))
+    with pytest.raises(ValueError, match=r"\(N, 6\)"):
+      pool(actions[:4, :5])
+  for k in ("success", "valid", "in_collision", "held"):
+    np.testing.assert_array_equal(back[k], ref[k][11::-1])
+    assert none[k].shape == (0,)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import time
 
 import mujoco
 import numpy as np
@@ -137,17 +138,69 @@ def _worker(actions: np.ndarray) -> dict[str, np.ndarray]:
   return reference_trials(_WORKER_TM, actions)
 
 
-def run_reference(tm: TrialModel, actions: np.ndarray, processes: int | None = None,
-                  chunk: int = 16) -> dict[str, np.ndarray]:
-  """Trials of actions (N, 6) on ``processes`` CPU processes (default: all cores), in order."""
+def _ping(_) -> int:
+  time.sleep(0.05)  # long enough that one worker cannot answer every ping alone
+  return os.getpid()
+
+
+def _as_actions(actions) -> np.ndarray:
   actions = np.asarray(actions, np.float64)
   if actions.ndim != 2 or actions.shape[1] != 6:
     raise ValueError(f"actions must be (N, 6), got {actions.shape}")
+  return actions
+
+
+class ReferencePool:
+  """C MuJoCo trials of one trial model on ``processes`` worker processes that stay up between
+  calls (a context manager; ``close()`` ends them).
+
+  Starting the workers (spawned interpreters that import MuJoCo and unpickle the model) costs about
+  a second each, which is not trial time: ``startup_s`` is measured apart, after every worker has
+  answered, so that a timed call measures the trials alone (the speed peer of the benchmarks).
+  """
+
+  def __init__(self, tm: TrialModel, processes: int | None = None, chunk: int = 16):
+    self.processes = int(processes or os.cpu_count() or 1)
+    if self.processes < 1 or chunk < 1:
+      raise ValueError(f"processes and chunk must be >= 1, got {self.processes}, {chunk}")
+    self.chunk = int(chunk)
+    t0 = time.perf_counter()
+    ctx = mp.get_context("spawn")  # no fork of a process that has started JAX's threads
+    self._pool = ctx.Pool(self.processes, initializer=_init_worker, initargs=(tm,))
+    pids: set[int] = set()
+    for _ in range(20):  # until every worker is up (each ping keeps one worker busy 50 ms)
+      pids |= set(self._pool.map(_ping, range(2 * self.processes), chunksize=1))
+      if len(pids) >= self.processes:
+        break
+    self.startup_s = time.perf_counter() - t0
+
+  def __call__(self, actions) -> dict[str, np.ndarray]:
+    """Trials of actions (N, 6), in order; arrays (N,) per result field."""
+    actions = _as_actions(actions)
+    if len(actions) == 0:  # as reference_trials of no actions
+      return {k: np.array([]) for k in RESULT_FIELDS}
+    pieces = [actions[i:i + self.chunk] for i in range(0, len(actions), self.chunk)]
+    parts = self._pool.map(_worker, pieces, chunksize=1)
+    return {k: np.concatenate([p[k] for p in parts]) for k in RESULT_FIELDS}
+
+  def close(self) -> None:
+    self._pool.close()
+    self._pool.join()
+
+  def __enter__(self) -> "ReferencePool":
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self._pool.terminate() if exc[0] is not None else self.close()
+
+
+def run_reference(tm: TrialModel, actions: np.ndarray, processes: int | None = None,
+                  chunk: int = 16) -> dict[str, np.ndarray]:
+  """Trials of actions (N, 6) on ``processes`` CPU processes (default: all cores), in order (a
+  ``ReferencePool`` for this call alone; keep one for repeated calls)."""
+  actions = _as_actions(actions)
   processes = processes or os.cpu_count() or 1
   if processes == 1 or len(actions) <= chunk:
     return reference_trials(tm, actions)
-  pieces = [actions[i:i + chunk] for i in range(0, len(actions), chunk)]
-  ctx = mp.get_context("spawn")  # no fork of a process that has started JAX's threads
-  with ctx.Pool(processes, initializer=_init_worker, initargs=(tm,)) as pool:
-    parts = pool.map(_worker, pieces)
-  return {k: np.concatenate([p[k] for p in parts]) for k in RESULT_FIELDS}
+  with ReferencePool(tm, min(processes, -(-len(actions) // chunk)), chunk) as pool:
+    return pool(actions)
