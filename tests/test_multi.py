@@ -121,6 +121,26 @@ def test_scene_executor_runs_interleaved_scenes_in_one_batch(scenes):
   np.testing.assert_array_equal(ex(scene, actions), np.r_[ref_a, ref_b][order])
 
 
+def test_scene_executor_on_c_mujoco_pool_equals_serial_trials(scenes):
+  """Planning's executor on C MuJoCo: rows of two scenes interleaved go to one pool of worker
+  processes kept for the executor's life, and come back as the serial trials of each scene."""
+  from dggn_jax.sim.executor import SceneExecutor
+  from dggn_jax.sim.primitives import box_asset as box
+  (tm_a, _, acts_a), (tm_b, _, acts_b) = scenes
+  ref = np.r_[reference_trials(tm_a, acts_a)["success"], reference_trials(tm_b, acts_b)["success"]]
+  order = np.random.default_rng(4).permutation(len(ref))
+  scene = np.r_[np.zeros(len(acts_a), int), np.ones(len(acts_b), int)][order]
+  actions = np.concatenate([acts_a, acts_b])[order]
+  with SceneExecutor([("a", box(size=(0.05, 0.08, 0.12)), POSE),
+                      ("b", box(size=(0.04, 0.06, 0.10), name="box2"), POSE)], SETTINGS,
+                     backend="mujoco", processes=2) as ex:
+    big = np.tile(actions, (2, 1))  # >= the pool's minimum rows
+    np.testing.assert_array_equal(ex(np.tile(scene, 2), big), np.tile(ref[order], 2))
+    np.testing.assert_array_equal(ex(scene[:5], actions[:5]), ref[order][:5])  # in-process
+    assert ex._pool is not None
+  assert ex._pool is None
+
+
 def test_filler_pieces_make_one_structure_and_change_no_label(scenes):
   """piece_bins: 7- and 9-piece bowls padded to 12 pieces share a structure; a filler changes
   neither C MuJoCo's labels nor MJX's (box with one filler, rows of the multi-scene program)."""

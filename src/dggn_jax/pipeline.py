@@ -305,21 +305,22 @@ class Pipeline:
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])
     tables, trajectories = {}, {}
-    for model in ("baseline", "dggn"):
-      graphdef, _ = build(self.model_config(model))
-      params = self.params(model, "outcome")
-      for name in cfg.planners:
-        t0 = time.perf_counter()
-        planner = plan_eval.make_planner(name, cfg)
-        res = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
-                                     max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed))
-        row = plan_eval.success_table(res, searches, cats)
-        row["seconds"] = round(time.perf_counter() - t0, 2)
-        tables.setdefault(name, {})[model] = row
-        trajectories[f"{model}__{name}__actions"] = res.actions
-        trajectories[f"{model}__{name}__outcomes"] = res.outcomes
-        print(f"plan {model} {name}: {row['all']:.1f}% of {row['searches']} searches "
-              f"({row['seconds']:.0f} s)", flush=True)
+    with executor:  # ends its C MuJoCo worker processes, if it started any
+      for model in ("baseline", "dggn"):
+        graphdef, _ = build(self.model_config(model))
+        params = self.params(model, "outcome")
+        for name in cfg.planners:
+          t0 = time.perf_counter()
+          planner = plan_eval.make_planner(name, cfg)
+          res = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
+                                       max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed))
+          row = plan_eval.success_table(res, searches, cats)
+          row["seconds"] = round(time.perf_counter() - t0, 2)
+          tables.setdefault(name, {})[model] = row
+          trajectories[f"{model}__{name}__actions"] = res.actions
+          trajectories[f"{model}__{name}__outcomes"] = res.outcomes
+          print(f"plan {model} {name}: {row['all']:.1f}% of {row['searches']} searches "
+                f"({row['seconds']:.0f} s)", flush=True)
     for name, t in tables.items():
       t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
     from dggn_jax.io import atomic_write_npz

@@ -5,8 +5,9 @@ scene's labels were made with) and runs a batch of (scene, action) rows, grouped
 chosen backend: ``mjx`` (``MultiSceneLabeller``: the rows of all scenes of one collision
 structure in full batches of one fixed shape, so one compiled program serves every planning step
 of every scene of that structure), ``warp`` (``dggn_jax.sim.warp.WarpLabeller``, one per scene)
-or ``mujoco`` (the same trial in C MuJoCo, in-process for small groups, a process pool for large
-ones).
+or ``mujoco`` (the same trial in C MuJoCo: in-process for small calls, else on one
+``ReferencePool`` of worker processes that holds every scene's model and lives as long as the
+executor, so a planner's step after step pays the workers' start-up once; ``close()`` ends it).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.model import TrialModel, build_trial_model
-from dggn_jax.sim.reference import reference_trials, run_reference
+from dggn_jax.sim.reference import ReferencePool, reference_trials
 from dggn_jax.sim.settings import BACKENDS, TrialSettings
 
 _POOL_MIN_ROWS = 64  # below this a process pool costs more than it saves
@@ -43,6 +44,24 @@ class SceneExecutor:
     self._trials: list | None = None
     self._labeller = None
     self._warp: dict = {}  # scene index -> WarpLabeller
+    self._pool: ReferencePool | None = None
+
+  def _reference_pool(self) -> ReferencePool:
+    if self._pool is None:
+      self._pool = ReferencePool(self.models, self.processes or None)
+    return self._pool
+
+  def close(self) -> None:
+    """End the C MuJoCo worker processes, if any were started."""
+    if self._pool is not None:
+      self._pool.close()
+      self._pool = None
+
+  def __enter__(self) -> "SceneExecutor":
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self.close()
 
   def _mjx(self):
     if self._labeller is None:
@@ -69,7 +88,7 @@ class SceneExecutor:
       return self._warp[i](actions.astype(np.float32))
     if len(actions) < _POOL_MIN_ROWS or self.processes == 1:
       return reference_trials(self.models[i], actions)
-    return run_reference(self.models[i], actions, processes=self.processes or None)
+    return self._reference_pool()(actions, i)
 
   def __call__(self, scene_index: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """(N,) bool successes of actions (N, 6), row n in scene ``scene_index[n]``."""
@@ -88,7 +107,13 @@ class SceneExecutor:
       for r, res_i in zip(rows, res):
         out[r] = np.asarray(res_i["success"], bool)
       return out
-    for i in np.unique(scene_index):
-      rows = np.flatnonzero(scene_index == i)
-      out[rows] = np.asarray(self.run_scene(int(i), actions[rows])["success"], bool)
+    scenes = [int(i) for i in np.unique(scene_index)]
+    rows = [np.flatnonzero(scene_index == i) for i in scenes]
+    if self.backend == "mujoco" and self.processes != 1 and len(actions) >= _POOL_MIN_ROWS:
+      # every scene's rows on the pool at once (a step of many searches keeps every core busy)
+      res = self._reference_pool().run_many([(i, actions[r]) for i, r in zip(scenes, rows)])
+    else:
+      res = [self.run_scene(i, actions[r]) for i, r in zip(scenes, rows)]
+    for r, res_i in zip(rows, res):
+      out[r] = np.asarray(res_i["success"], bool)
     return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
+from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -126,16 +127,17 @@ def reference_trials(tm: TrialModel, actions: np.ndarray) -> dict[str, np.ndarra
   return {k: np.array([r[k] for r in rows]) for k in RESULT_FIELDS}
 
 
-_WORKER_TM: TrialModel | None = None
+_WORKER_TMS: tuple = ()
 
 
-def _init_worker(tm: TrialModel) -> None:
-  global _WORKER_TM
-  _WORKER_TM = tm
+def _init_worker(tms: tuple) -> None:
+  global _WORKER_TMS
+  _WORKER_TMS = tms
 
 
-def _worker(actions: np.ndarray) -> dict[str, np.ndarray]:
-  return reference_trials(_WORKER_TM, actions)
+def _worker(task: tuple) -> dict[str, np.ndarray]:
+  model, actions = task
+  return reference_trials(_WORKER_TMS[model], actions)
 
 
 def _ping(_) -> int:
@@ -151,22 +153,27 @@ def _as_actions(actions) -> np.ndarray:
 
 
 class ReferencePool:
-  """C MuJoCo trials of one trial model on ``processes`` worker processes that stay up between
-  calls (a context manager; ``close()`` ends them).
+  """C MuJoCo trials of one or several trial models on ``processes`` worker processes that stay up
+  between calls (a context manager; ``close()`` ends them).
 
-  Starting the workers (spawned interpreters that import MuJoCo and unpickle the model) costs about
-  a second each, which is not trial time: ``startup_s`` is measured apart, after every worker has
-  answered, so that a timed call measures the trials alone (the speed peer of the benchmarks).
+  Starting the workers (spawned interpreters that import MuJoCo and unpickle the models) costs
+  about a second each, which is not trial time: ``startup_s`` is measured apart, after every worker
+  has answered, so that a timed call measures the trials alone (the speed peer of the benchmarks),
+  and a caller that runs many small calls (a planner, step after step) pays it once.
   """
 
-  def __init__(self, tm: TrialModel, processes: int | None = None, chunk: int = 16):
+  def __init__(self, tms: TrialModel | Sequence[TrialModel], processes: int | None = None,
+               chunk: int = 16):
+    self.models = (tms,) if isinstance(tms, TrialModel) else tuple(tms)
+    if not self.models:
+      raise ValueError("ReferencePool needs at least one trial model")
     self.processes = int(processes or os.cpu_count() or 1)
     if self.processes < 1 or chunk < 1:
       raise ValueError(f"processes and chunk must be >= 1, got {self.processes}, {chunk}")
     self.chunk = int(chunk)
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")  # no fork of a process that has started JAX's threads
-    self._pool = ctx.Pool(self.processes, initializer=_init_worker, initargs=(tm,))
+    self._pool = ctx.Pool(self.processes, initializer=_init_worker, initargs=(self.models,))
     pids: set[int] = set()
     for _ in range(20):  # until every worker is up (each ping keeps one worker busy 50 ms)
       pids |= set(self._pool.map(_ping, range(2 * self.processes), chunksize=1))
@@ -174,14 +181,28 @@ class ReferencePool:
         break
     self.startup_s = time.perf_counter() - t0
 
-  def __call__(self, actions) -> dict[str, np.ndarray]:
-    """Trials of actions (N, 6), in order; arrays (N,) per result field."""
-    actions = _as_actions(actions)
-    if len(actions) == 0:  # as reference_trials of no actions
-      return {k: np.array([]) for k in RESULT_FIELDS}
-    pieces = [actions[i:i + self.chunk] for i in range(0, len(actions), self.chunk)]
-    parts = self._pool.map(_worker, pieces, chunksize=1)
-    return {k: np.concatenate([p[k] for p in parts]) for k in RESULT_FIELDS}
+  def __call__(self, actions, model: int = 0) -> dict[str, np.ndarray]:
+    """Trials of actions (N, 6) in trial model ``model``, in order; arrays (N,) per result field."""
+    return self.run_many([(model, actions)])[0]
+
+  def run_many(self, groups: Sequence[tuple[int, np.ndarray]]) -> list[dict[str, np.ndarray]]:
+    """Result dicts of several (model index, actions (N, 6)) groups, all on the pool at once."""
+    groups = [(int(m), _as_actions(a)) for m, a in groups]
+    for m, _ in groups:
+      if not 0 <= m < len(self.models):
+        raise ValueError(f"model index {m} out of range [0, {len(self.models)})")
+    tasks, owner = [], []
+    for g, (m, a) in enumerate(groups):
+      for i in range(0, len(a), self.chunk):
+        tasks.append((m, a[i:i + self.chunk]))
+        owner.append(g)
+    parts = self._pool.map(_worker, tasks, chunksize=1)
+    out = []
+    for g in range(len(groups)):
+      mine = [p for p, o in zip(parts, owner) if o == g]
+      out.append({k: np.concatenate([p[k] for p in mine]) if mine else np.array([])  # as serial
+                  for k in RESULT_FIELDS})
+    return out
 
   def close(self) -> None:
     self._pool.close()
