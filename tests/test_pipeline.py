@@ -9,7 +9,7 @@ import pytest
 
 from dggn_jax import pipeline
 from dggn_jax.cli import main as dggn
-from dggn_jax.recipe import apply_override, builtin_recipes, load_recipe, recipe_from_dict
+from dggn_jax.recipe import apply_override, builtin_recipes, changes_from_source, load_recipe, recipe_from_dict
 
 TINY = {
     "name": "tiny",
@@ -94,6 +94,18 @@ def test_overrides():
     apply_override(raw, "steps=3")
   with pytest.raises(FileNotFoundError, match="quickstart"):
     load_recipe("no_such_recipe")
+
+
+def test_changes_from_source_lists_what_set_changed(tmp_path):
+  """The report's 'changed from the recipe file' table: exactly the --set keys, old and new."""
+  assert changes_from_source(load_recipe("quickstart")) == {}
+  r = load_recipe("quickstart", ["shape.steps=12", "label.job.backend='mjx'", "plan.repeats=2"])
+  assert changes_from_source(r) == {"shape.steps": (250, 12), "label.job.backend": ("mujoco", "mjx")}
+  path = tmp_path / "r.toml"
+  path.write_text('name = "r"\n[objects]\nset = "quickstart"\n')
+  moved = load_recipe(path)
+  path.unlink()
+  assert changes_from_source(moved) is None  # the file is gone: say so, do not guess
 
 
 @pytest.mark.slow

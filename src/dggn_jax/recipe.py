@@ -159,6 +159,28 @@ def load_recipe(recipe: str | Path, overrides=()) -> Recipe:
   return recipe_from_dict(raw, str(path))
 
 
+def changes_from_source(recipe: Recipe) -> dict[str, tuple] | None:
+  """{"section.key": (value in the recipe file, value in ``recipe``)} for every setting that
+  differs (what ``--set`` changed); None when the source file is gone or no longer loads."""
+  try:
+    base = load_recipe(recipe.source)
+  except (OSError, ValueError):
+    return None
+  out = {}
+
+  def walk(a, b, key):
+    if isinstance(a, dict) and isinstance(b, dict):
+      for k in sorted(set(a) | set(b)):
+        walk(a.get(k), b.get(k), f"{key}.{k}" if key else k)
+    elif a != b:
+      out[key] = (a, b)
+
+  mine, theirs = recipe.to_dict(), base.to_dict()
+  mine.pop("source"), theirs.pop("source")
+  walk(theirs, mine, "")
+  return out
+
+
 def apply_override(raw: dict, text: str) -> None:
   """Set one "a.b.c=value" in the raw recipe dict (value parsed as TOML; bare words as strings)."""
   key, sep, value = text.partition("=")

@@ -285,6 +285,21 @@ def _stack(images):
 # --------------------------------------------------------------------------------------------------
 
 
+def _changes_markdown(recipe) -> list[str]:
+  """The settings this run changed from its recipe file (``--set``), so that no reader takes a
+  cut-down run for the recipe itself."""
+  from dggn_jax.recipe import changes_from_source
+  changes = changes_from_source(recipe)
+  if changes is None:
+    return [f"(The recipe file `{recipe.source}` could not be read to compare settings.)", ""]
+  if not changes:
+    return []
+  rows = [f"| `{k}` | `{json.dumps(a, default=str)}` | `{json.dumps(b, default=str)}` |"
+          for k, (a, b) in changes.items()]
+  return [f"**Changed from the recipe file** ({len(changes)} settings, `--set`):", "",
+          "| setting | recipe file | this run |", "| --- | --- | --- |", *rows, ""]
+
+
 def write_report(pipe) -> Path:
   """Write ``W/report/report.md`` and its figures; returns the markdown path."""
   W = pipe.workdir
@@ -298,6 +313,7 @@ def write_report(pipe) -> Path:
   md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
         f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}), "
         f"JAX {jax.__version__}, Python {platform.python_version()}. Recipe: `{recipe.source}`.", ""]
+  md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages) if stages else "(no stage has run)", ""]
   md += _data_section(W, stages)
   figs = {}
