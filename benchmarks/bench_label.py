@@ -168,22 +168,20 @@ def main() -> int:
     far, _ = perturb(seeds, math.ceil(half / len(seeds)), rng)
     sample = np.concatenate([near[:half], far[:half]]).astype(np.float32)
     mjx_lab = labeller(sample)["success"]  # same compiled batch (padded): no second compile
-    # C MuJoCo on warm pools (worker start-up timed apart): the reference settings on the agreement
-    # sample (the labels' ground truth), and the labelling settings on grasps drawn from the very
-    # actions MJX was timed on (the speed peer: same work, same settings).
-    with ReferencePool(tm_ref, cores) as c_pool:
-      c_startup = c_pool.startup_s
-      t0 = time.perf_counter()
-      ref = c_pool(sample)
-      c_ref_rate = len(sample) / (time.perf_counter() - t0)
+    # C MuJoCo on one warm pool of both models (worker start-up timed apart): the reference
+    # settings on the agreement sample (the labels' ground truth), and the labelling settings on
+    # grasps drawn from the very actions MJX was timed on (the speed peer: same work, same settings).
     n_cpu = args.cpu_grasps or 200 * cores
     c_actions = actions[rng.choice(len(actions), n_cpu, replace=n_cpu > len(actions))]
-    with ReferencePool(tm, cores) as c_pool:
-      c_startup = max(c_startup, c_pool.startup_s)
+    with ReferencePool([tm_ref, tm], cores) as c_pool:
+      c_startup = c_pool.startup_s
       t0 = time.perf_counter()
-      c_fast = c_pool(c_actions)
+      ref = c_pool(sample, 0)
+      c_ref_rate = len(sample) / (time.perf_counter() - t0)
+      t0 = time.perf_counter()
+      c_fast = c_pool(c_actions, 1)
       c_rate = n_cpu / (time.perf_counter() - t0)
-      c_sample = c_pool(sample)["success"]
+      c_sample = c_pool(sample, 1)["success"]
     agree = mjx_lab == ref["success"]
     agree_c = c_sample == ref["success"]
     row = {

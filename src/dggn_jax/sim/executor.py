@@ -51,6 +51,10 @@ class SceneExecutor:
       self._pool = ReferencePool(self.models, self.processes or None)
     return self._pool
 
+  def _pooled(self, n: int) -> bool:
+    """C MuJoCo: whether ``n`` grasps go to the worker pool rather than run in-process."""
+    return self.processes != 1 and n >= _POOL_MIN_ROWS
+
   def close(self) -> None:
     """End the C MuJoCo worker processes, if any were started."""
     if self._pool is not None:
@@ -86,9 +90,9 @@ class SceneExecutor:
         from dggn_jax.sim.warp import WarpLabeller
         self._warp[i] = WarpLabeller(self.models[i], self.batch_size)
       return self._warp[i](actions.astype(np.float32))
-    if len(actions) < _POOL_MIN_ROWS or self.processes == 1:
-      return reference_trials(self.models[i], actions)
-    return self._reference_pool()(actions, i)
+    if self._pooled(len(actions)):
+      return self._reference_pool()(actions, i)
+    return reference_trials(self.models[i], actions)
 
   def __call__(self, scene_index: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """(N,) bool successes of actions (N, 6), row n in scene ``scene_index[n]``."""
@@ -109,7 +113,7 @@ class SceneExecutor:
       return out
     scenes = [int(i) for i in np.unique(scene_index)]
     rows = [np.flatnonzero(scene_index == i) for i in scenes]
-    if self.backend == "mujoco" and self.processes != 1 and len(actions) >= _POOL_MIN_ROWS:
+    if self.backend == "mujoco" and self._pooled(len(actions)):
       # every scene's rows on the pool at once (a step of many searches keeps every core busy)
       res = self._reference_pool().run_many([(i, actions[r]) for i, r in zip(scenes, rows)])
     else:

@@ -191,15 +191,11 @@ class ReferencePool:
     for m, _ in groups:
       if not 0 <= m < len(self.models):
         raise ValueError(f"model index {m} out of range [0, {len(self.models)})")
-    tasks, owner = [], []
-    for g, (m, a) in enumerate(groups):
-      for i in range(0, len(a), self.chunk):
-        tasks.append((m, a[i:i + self.chunk]))
-        owner.append(g)
-    parts = self._pool.map(_worker, tasks, chunksize=1)
+    tasks = [[(m, a[i:i + self.chunk]) for i in range(0, len(a), self.chunk)] for m, a in groups]
+    parts = iter(self._pool.map(_worker, [t for ts in tasks for t in ts], chunksize=1))
     out = []
-    for g in range(len(groups)):
-      mine = [p for p, o in zip(parts, owner) if o == g]
+    for ts in tasks:  # each group's chunks come back in order, one after the other
+      mine = [next(parts) for _ in ts]
       out.append({k: np.concatenate([p[k] for p in mine]) if mine else np.array([])  # as serial
                   for k in RESULT_FIELDS})
     return out

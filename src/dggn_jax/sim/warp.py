@@ -237,6 +237,7 @@ class WarpLabeller:
         m = min(self.batch_size, n - i)
         size = next(b for b in self.sizes if b >= m)
         res, peak = fn(self._trial(size), self._pad(phase, chunk, m, size) if m < size else chunk)
+        self._runs[phase] = self._runs.get(phase, 0) + size
         self._check_room(phase, size, *(int(v) for v in np.asarray(peak)))
         parts.append({k: np.asarray(v)[:m] for k, v in res.items()})
       out.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts
@@ -247,7 +248,6 @@ class WarpLabeller:
   def _check_room(self, phase: str, size: int, slots: int, rows: int) -> None:
     pool = size * self.contacts_per_grasp
     self._peak = (max(self._peak[0], slots), max(self._peak[1], rows))
-    self._runs[phase] = self._runs.get(phase, 0) + size
     if slots > pool or rows >= self.rows_per_grasp:
       raise RuntimeError(
           f"MuJoCo Warp ran out of room in the {phase} phase: {slots} contacts for {pool} pool "
