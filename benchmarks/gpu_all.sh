@@ -4,7 +4,12 @@
 # and agreement (#4). Needs the mujoco / mujoco-mjx / trimesh wheels in .whl/ (see the device
 # README); writes JSON under $OUT. Each part's limit (seconds) is an environment variable; 0 skips
 # it: TRAIN_LIMIT (100), PROFILE_LIMIT (200, variants in PROFILE_VARIANTS), RENDER_LIMIT (50),
-# LABEL_LIMIT (180); TRAIN_ARGS are passed to bench_train.py.  Usage (device tool, carry .whl): bash benchmarks/gpu_all.sh
+# LABEL_LIMIT (180), DATA_LIMIT (0: the paper-scale recipe's data factory, stages objects, render,
+# label and eval_label with C MuJoCo labels on all cores, for #7's stage table; its stages.json
+# comes back as $OUT/vr101_data_stages.json); TRAIN_ARGS are passed to bench_train.py.
+# Usage (device tool, carry .whl): bash benchmarks/gpu_all.sh
+# Short call when device time is scarce (~5 min): TRAIN_LIMIT=100 PROFILE_LIMIT=0 RENDER_LIMIT=0 \
+#   LABEL_LIMIT=0 DATA_LIMIT=170 bash benchmarks/gpu_all.sh
 . benchmarks/device_env.sh
 part() { local limit=$1; shift; [ "$limit" = 0 ] && return; timeout -k 5 $limit "$@" 2>&1 | grep -v warp | tail -25; date +%T; }
 part ${TRAIN_LIMIT:-100} python benchmarks/bench_train.py --mode gpu --time-budget $(( ${TRAIN_LIMIT:-100} - 40 )) ${TRAIN_ARGS} --out $OUT/train_gpu.json
@@ -12,3 +17,7 @@ part ${PROFILE_LIMIT:-200} python benchmarks/profile_mjx_step.py --object cup_00
   --variants ${PROFILE_VARIANTS:-label iter1 nocontact} --out $OUT/profile_step_gpu.json
 part ${RENDER_LIMIT:-50} python benchmarks/bench_render.py --backend mjx --sections 32 128 --scenes 8 --workers 16 --out $OUT/render_gpu.json
 part ${LABEL_LIMIT:-180} python benchmarks/bench_label.py --batch 8192 --repeats 2 --agree 400 --time-budget $(( ${LABEL_LIMIT:-180} - 90 )) --out $OUT
+part ${DATA_LIMIT:-0} python -m dggn_jax.cli reproduce --recipe data_gen/vr_grasping_101.toml --workdir runs/vr101 \
+  --stages objects render label eval_label --set 'label.job.backend="mujoco"' \
+  --set 'eval_label.job.backend="mujoco"' --no-progress
+[ -f runs/vr101/stages.json ] && cp runs/vr101/stages.json $OUT/vr101_data_stages.json && cat runs/vr101/stages.json
