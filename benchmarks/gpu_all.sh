@@ -20,4 +20,6 @@ part ${LABEL_LIMIT:-180} python benchmarks/bench_label.py --batch 8192 --repeats
 part ${DATA_LIMIT:-0} python -m dggn_jax.cli reproduce --recipe data_gen/vr_grasping_101.toml --workdir runs/vr101 \
   --stages objects render label eval_label --set 'label.job.backend="mujoco"' \
   --set 'eval_label.job.backend="mujoco"' --no-progress
-[ -f runs/vr101/stages.json ] && cp runs/vr101/stages.json $OUT/vr101_data_stages.json && cat runs/vr101/stages.json
+if [ "${DATA_LIMIT:-0}" != 0 ] && [ -f runs/vr101/stages.json ]; then
+  cp runs/vr101/stages.json $OUT/vr101_data_stages.json && cat runs/vr101/stages.json
+fi

@@ -22,19 +22,18 @@ Objects: ``generate_object(category, i, name=f"{category}_{i}")`` for i < --obje
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import time
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from dggn_jax.io import atomic_write_json
 from dggn_jax.objects.generators import generate_object
 from dggn_jax.scenes import sample_scene
 from dggn_jax.sim.model import build_trial_model
-from dggn_jax.sim.reference import initial_collision, reference_trials
+from dggn_jax.sim.reference import reference_trials
 from dggn_jax.sim.seeds import antipodal_seeds, grasp_rotation, mat_to_euler, perturb
 from dggn_jax.sim.settings import REFERENCE_SETTINGS
 
@@ -50,14 +49,15 @@ def scene_model(category: str, i: int):
   return asset, build_trial_model(asset, pose, settings=REFERENCE_SETTINGS), rng
 
 
-def rim_grasps(asset, tm) -> np.ndarray:
-  """Top-down grasps (n, 6) straddling the rim: +x radial, pads centred on the rim's middle."""
+def rim_grasps(asset, tm) -> tuple[np.ndarray, np.ndarray]:
+  """Top-down grasps (n, 6) straddling the rim (+x radial, pads centred on the rim's middle) and
+  each one's fingertip height above the table (n,)."""
   centre = np.asarray(tm.settled_pose.pos, np.float64)
   verts = np.asarray(asset.visual_vertices)
   radius = float(np.max(np.linalg.norm(verts[:, :2], axis=1)))
   wall = float(asset.metadata()["params"].get("wall", 0.005))
   half_finger = 0.5 * tm.gripper.finger_length
-  out = []
+  out, tips = [], []
   for theta in np.linspace(0.0, 2 * math.pi, ANGLES, endpoint=False):
     radial = np.array([math.cos(theta), math.sin(theta), 0.0])
     R = grasp_rotation(radial, 0.0)  # approach straight down
@@ -66,16 +66,17 @@ def rim_grasps(asset, tm) -> np.ndarray:
         p = centre + radial * (radius - 0.5 * wall - inset)
         p[2] = centre[2] + tip + half_finger  # the grasp frame sits at half the finger length
         out.append(np.concatenate([p, mat_to_euler(R)]))
-  return np.array(out)
+        tips.append(tip)
+  return np.array(out), np.array(tips)
 
 
 def plate_rims(n_objects: int) -> list[dict]:
   rows = []
   for i in range(n_objects):
     asset, tm, _ = scene_model("plate", i)
-    acts = rim_grasps(asset, tm)
-    free = ~np.array([initial_collision(tm, a) for a in acts])
+    acts, tips = rim_grasps(asset, tm)
     built = reference_trials(tm, acts)
+    free = ~built["in_collision"]  # the trial's own start check (reference.initial_collision)
     model = tm.mj_model
     saved = model.geom_condim.copy(), model.geom_friction.copy()
     for g in tm.finger_geoms:
@@ -83,10 +84,9 @@ def plate_rims(n_objects: int) -> list[dict]:
       model.geom_friction[g, 1:] = 0.05
     soft = reference_trials(tm, acts)
     model.geom_condim[:], model.geom_friction[:] = saved
-    tips = acts[:, 2] - tm.settled_pose.pos[2] - 0.5 * tm.gripper.finger_length
     rows.append({
         "object": asset.name, "grasps": len(acts), "collision_free": int(free.sum()),
-        "collision_free_by_tip_mm": {f"{1e3 * t:.0f}": int(free[np.isclose(tips, t, atol=1e-4)].sum())
+        "collision_free_by_tip_mm": {f"{1e3 * t:.0f}": int(free[tips == t].sum())
                                      for t in TIP_HEIGHTS},
         "pads_on_object_after_lift": int(built["held"].sum()), "success": int(built["success"].sum()),
         "max_object_rise_m": round(float(np.max(built["object_rise"])), 4),
@@ -131,12 +131,7 @@ def main() -> int:
             "plate_rim_grasps": plate_rims(args.objects),
             "verified_seeds": verified_seeds(args.categories, args.objects)}
   result["seconds"] = round(time.perf_counter() - t0, 1)
-  out = Path(args.out)
-  out.parent.mkdir(parents=True, exist_ok=True)
-  tmp = out.with_suffix(".tmp")
-  tmp.write_text(json.dumps(result, indent=2) + "\n")
-  tmp.replace(out)
-  print(f"wrote {out} ({result['seconds']} s)")
+  print(f"wrote {atomic_write_json(args.out, result)} ({result['seconds']} s)")
   return 0
 
 
