@@ -29,9 +29,23 @@ _SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe
            "train/dggn-shape", "train/baseline-outcome", "xla_cache")
 
 
-def _accuracy(workdir: Path) -> dict:
+def accuracy(workdir: Path, model: str = "dggn") -> dict:
+  """Outcome accuracy (%) per elevation, all categories, of ``model`` in a workdir's evaluation."""
   ev = json.loads((workdir / "results" / "evaluation.json").read_text())
-  return {elev: cells["all"] for elev, cells in ev["outcome"]["dggn"].items()}
+  return {elev: cells["all"] for elev, cells in ev["outcome"][model].items()}
+
+
+def copy_parts(src: Path, dest: Path, names) -> None:
+  """Copy the named files and folders of workdir ``src`` into ``dest`` (those already there stay)."""
+  dest.mkdir(parents=True, exist_ok=True)
+  for name in names:
+    if (dest / name).exists():
+      continue
+    if (src / name).is_dir():
+      shutil.copytree(src / name, dest / name)
+    elif (src / name).exists():
+      (dest / name).parent.mkdir(parents=True, exist_ok=True)
+      shutil.copy2(src / name, dest / name)
 
 
 def _train_seconds(workdir: Path) -> list:
@@ -53,16 +67,7 @@ def main(argv=None) -> int:
   if not recipe_json["outcome"].get("freeze_shape", True):
     raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
   joint = frozen.with_name(frozen.name + "_joint")  # an existing one resumes
-  joint.mkdir(parents=True, exist_ok=True)
-  for name in _SHARED:
-    src = frozen / name
-    if (joint / name).exists():
-      continue
-    if src.is_dir():
-      shutil.copytree(src, joint / name)
-    elif src.exists():
-      (joint / name).parent.mkdir(parents=True, exist_ok=True)
-      shutil.copy2(src, joint / name)
+  copy_parts(frozen, joint, _SHARED)
   t0 = time.perf_counter()
   cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", args.recipe, "--workdir",
          str(joint), "--stages", "train_dggn", "evaluate", "--no-progress",
@@ -70,7 +75,7 @@ def main(argv=None) -> int:
   print(" ".join(cmd), flush=True)
   subprocess.run(cmd, check=True)
   wall = time.perf_counter() - t0
-  a_frozen, a_joint = _accuracy(frozen), _accuracy(joint)
+  a_frozen, a_joint = accuracy(frozen), accuracy(joint)
   ev = json.loads((frozen / "results" / "evaluation.json").read_text())
   n = sum(ev["eval_grasps"].values())
   result = {

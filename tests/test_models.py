@@ -92,6 +92,40 @@ def test_bad_configs_raise():
     ModelConfig(depth_mode="soft")
   with pytest.raises(ValueError, match="unknown model config"):
     ModelConfig.from_dict({"widthz": 3})
+  with pytest.raises(ValueError, match="action_frame"):
+    ModelConfig(action_frame="gripper")
+
+
+def test_camera_frame_actions_ignore_a_rigid_motion_of_scene_and_camera():
+  """action_frame="camera": moving the world (grasp and camera together) rigidly changes nothing."""
+  from dggn_jax import geometry
+  from dggn_jax.models.networks import action_features
+  _, view, action = _batch(b=3, seed=1)
+  view = view @ jax.vmap(geometry.action_to_transform)(jnp.asarray([[0.1, -0.2, 0.05, 0.3, -0.2, 1.0]] * 3))
+  G = geometry.action_to_transform(jnp.asarray([0.3, 0.1, -0.05, 0.4, 0.2, -0.7]))
+  moved = jax.vmap(lambda a: geometry.transform_to_action(G @ geometry.action_to_transform(a)))(action)
+  moved_view = view @ jnp.linalg.inv(G)
+  np.testing.assert_allclose(action_features(moved, moved_view), action_features(action, view), atol=1e-5)
+  assert not np.allclose(action_features(moved), action_features(action), atol=1e-3)  # world frame moves
+  # The camera-frame network is the world-frame one (same parameters) fed the camera-frame pose.
+  world = dataclasses.replace(TINY, use_geometry=False)
+  gd, params = build(dataclasses.replace(world, action_frame="camera"))
+  gd_w, params_w = build(world)
+  rgbd = _batch(b=3)[0]
+  in_cam = jax.vmap(lambda v, a: geometry.transform_to_action(v @ geometry.action_to_transform(a)))(view, action)
+  np.testing.assert_allclose(apply(gd, params, "predict", rgbd, view, action),
+                             apply(gd_w, params_w, "predict", rgbd, view, in_cam), rtol=1e-4, atol=1e-5)
+  assert not np.allclose(apply(gd_w, params_w, "predict", rgbd, view, action),
+                         apply(gd_w, params_w, "predict", rgbd, view, in_cam), atol=1e-5)
+
+
+def test_configs_without_later_fields_still_match_their_checkpoints():
+  """A config stored before action_frame existed reads back equal, and the default is not stored."""
+  stored = TINY.to_dict()
+  assert "action_frame" not in stored and ModelConfig.from_dict(stored) == TINY
+  cam = dataclasses.replace(TINY, action_frame="camera")
+  assert cam.to_dict()["action_frame"] == "camera" and ModelConfig.from_dict(cam.to_dict()) == cam
+  assert cam.shape_part() == TINY.shape_part() != dataclasses.replace(TINY, num_samples=4).shape_part()
 
 
 def test_upconv_can_be_the_papers_stride2_deconvolution():

@@ -9,6 +9,10 @@ from dggn_jax.geometry import VoxelGrid
 from dggn_jax.rig import DEFAULT_GRID, DEFAULT_GRIPPER_CAMERA, GripperCameraSpec
 
 
+# Fields added after checkpoints were first written, with the default that older ones imply.
+_ADDED_LATER = {"action_frame": "world"}
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
   """Architecture of the shape network (encoder -> identity -> 3D decoder) and outcome network.
@@ -29,6 +33,10 @@ class ModelConfig:
   local_widths: tuple[int, ...] = (32, 64, 128)
   local_dim: int = 128
   hidden_dim: int = 256
+  # Frame of the action features the outcome network's state encoder sees: "world" (the grasp
+  # pose as labelled) or "camera" (the grasp pose in the frame of the view the image was taken
+  # from, i.e. where the gripper is relative to what the image shows). Outcome network only.
+  action_frame: str = "world"
   num_samples: int = 64  # projector samples per ray
   depth_mode: str = "blend"  # projector depth used in the shape loss ("hard", "blend", "expected")
   projector_impl: str = "xla"  # "pallas" on GPU
@@ -43,6 +51,8 @@ class ModelConfig:
                        f"grid resolution {res}")
     if self.depth_mode not in ("hard", "blend", "expected"):
       raise ValueError(f"depth_mode must be hard, blend or expected, got {self.depth_mode!r}")
+    if self.action_frame not in ("world", "camera"):
+      raise ValueError(f"action_frame must be world or camera, got {self.action_frame!r}")
     if self.dtype not in ("float32", "bfloat16"):
       raise ValueError(f"dtype must be float32 or bfloat16, got {self.dtype!r}")
 
@@ -54,8 +64,15 @@ class ModelConfig:
   def gripper_spec(self) -> GripperCameraSpec:
     return GripperCameraSpec.from_dict(self.gripper_camera)
 
+  def shape_part(self) -> "ModelConfig":
+    """This config with the outcome-only fields at their defaults: what a shape network is built by."""
+    return dataclasses.replace(self, use_geometry=True, action_frame="world")
+
   def to_dict(self) -> dict:
-    return dataclasses.asdict(self)
+    """All fields, except those added after checkpoints were first written (``_ADDED_LATER``),
+    which are stored only when not at their default: so older checkpoints' configs still match."""
+    d = dataclasses.asdict(self)
+    return {k: v for k, v in d.items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
 
   @classmethod
   def from_dict(cls, d: dict) -> "ModelConfig":

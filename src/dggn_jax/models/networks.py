@@ -11,7 +11,9 @@
 
 Pre-grasp state: the paper's pre-grasp image shows the gripper at its pose. We feed the static
 scene's RGBD plus the action instead (the action enters the state encoder as a conditioning
-vector), which needs no render per grasp; the network sees the same information.
+vector), which needs no render per grasp; the network sees the same information. The action is
+given in the world frame or (``ModelConfig.action_frame="camera"``) in the view's camera frame;
+``experiments/action_frame.py`` measures which trains better.
 
 The functional boundary: ``graphdef, params = build(cfg, seed)`` once; then ``apply`` merges
 inside jitted functions, so training, CEM and checkpoints see plain pytrees.
@@ -37,9 +39,14 @@ def preprocess_rgbd(rgb: jax.Array, depth: jax.Array, near: float, far: float) -
   return jnp.concatenate([rgb, d[..., None]], axis=-1)
 
 
-def action_features(action: jax.Array) -> jax.Array:
-  """(B, 12) position + flattened rotation matrix of 6-DOF actions (B, 6); no Euler wrap-around."""
+def action_features(action: jax.Array, view: jax.Array | None = None) -> jax.Array:
+  """(B, 12) position + flattened rotation matrix of 6-DOF actions (B, 6); no Euler wrap-around.
+
+  With ``view`` (B, 4, 4) (world -> camera) the pose is taken in that camera's frame.
+  """
   T = jax.vmap(geometry.action_to_transform)(action)
+  if view is not None:
+    T = view @ T
   return jnp.concatenate([T[:, :3, 3], T[:, :3, :3].reshape(-1, 9)], axis=-1)
 
 
@@ -121,6 +128,7 @@ class OutcomeNet(nnx.Module):
   def __init__(self, cfg: ModelConfig, *, rngs: nnx.Rngs):
     dt = _dtype(cfg)
     self.use_geometry = cfg.use_geometry
+    self.action_frame = cfg.action_frame
     self.state = ImageEncoder(4, cfg.image_size, cfg.state_widths, 16 + 12, cfg.state_dim, rngs=rngs,
                               dtype=dt)
     width = cfg.state_dim
@@ -134,7 +142,8 @@ class OutcomeNet(nnx.Module):
 
   def __call__(self, rgbd, view, action, identity=None, local=None) -> jax.Array:
     """rgbd (B, H, W, 4), view (B, 4, 4), action (B, 6) [, identity (B, D), local (B, 48, 48, 2)] -> (B,)."""
-    cond = jnp.concatenate([view.reshape(-1, 16), action_features(action)], axis=-1)
+    feats = action_features(action, view if self.action_frame == "camera" else None)
+    cond = jnp.concatenate([view.reshape(-1, 16), feats], axis=-1)
     parts = [self.state(rgbd, cond).astype(jnp.float32)]
     if self.use_geometry:
       if identity is None or local is None:

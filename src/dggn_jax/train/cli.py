@@ -12,7 +12,6 @@ shape checkpoint in ``W/train/dggn-shape/``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -32,7 +31,7 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   from dggn_jax.train.loop import trainable_part
   stored = load_config(directory / "checkpoints")
   trained = ModelConfig.from_dict(stored["model"])
-  if dataclasses.replace(trained, use_geometry=True) != dataclasses.replace(model_cfg, use_geometry=True):
+  if trained.shape_part() != model_cfg.shape_part():
     raise ValueError(f"the network in {directory} was trained with another model config; use the same "
                      f"--image-size/--depth-mode/--dtype/--projector-impl as its stage, or retrain it")
   graphdef, params = build(trained)

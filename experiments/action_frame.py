@@ -1,0 +1,79 @@
+"""World-frame or camera-frame actions for the outcome networks? (issue 5)
+
+Both outcome networks see the static scene's RGBD plus the 6-DOF action (we do not render the
+gripper into the pre-grasp image, see ``models/networks.py``). By default the action is the grasp
+pose in the world frame, so to judge it a network must relate world coordinates to where the
+object is in an image taken from a view it is also told; ``model.action_frame="camera"`` gives it
+the pose in that view's camera frame instead. This takes a finished workdir (any recipe), copies
+its data and its pre-trained shape network into a second workdir, trains both outcome networks
+there again with camera-frame actions (same steps, rate and seed) and evaluates them on the same
+balanced test sets (run it again to resume):
+
+    python experiments/action_frame.py --workdir runs/quickstart [--recipe quickstart]
+        [--out experiments/results/action_frame_quickstart.json]
+
+Reported: outcome accuracy per elevation (all categories) of DGGN and the baseline with world-
+and with camera-frame actions, the differences, and the binomial standard error of one cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from joint_finetune import accuracy, copy_parts
+
+# What the copy takes from the finished workdir: data, renders, labels and the shape network
+# (keyed by the fields it is built by, so a camera-frame run can use it as it is).
+_SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
+           "train/dggn-shape", "xla_cache")
+
+
+def main(argv=None) -> int:
+  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--workdir", required=True, help="a workdir whose pipeline ran to 'evaluate'")
+  ap.add_argument("--recipe", default="quickstart", help="the recipe that workdir was made with")
+  ap.add_argument("--out", default=None)
+  args = ap.parse_args(argv)
+  world = Path(args.workdir)
+  if not (world / "results" / "evaluation.json").exists():
+    raise SystemExit(f"{world} has no results/evaluation.json: run the pipeline to 'evaluate' first")
+  if json.loads((world / "recipe.json").read_text())["model"].get("action_frame", "world") != "world":
+    raise SystemExit(f"{world} was trained with camera-frame actions already; give a world-frame workdir")
+  camera = world.with_name(world.name + "_camera")  # an existing one resumes
+  copy_parts(world, camera, _SHARED)
+  t0 = time.perf_counter()
+  cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", args.recipe, "--workdir",
+         str(camera), "--stages", "train_dggn", "train_baseline", "evaluate", "--no-progress",
+         "--set", 'model.action_frame="camera"']
+  print(" ".join(cmd), flush=True)
+  subprocess.run(cmd, check=True)
+  wall = time.perf_counter() - t0
+  ev = json.loads((world / "results" / "evaluation.json").read_text())
+  n = sum(ev["eval_grasps"].values())
+  acc = {f"{m}_{frame}": accuracy(w, m) for m in ("dggn", "baseline") for frame, w in
+         (("world", world), ("camera", camera))}
+  result = {
+      "experiment": "world- vs camera-frame action features in both outcome networks",
+      "recipe": args.recipe, "world_workdir": str(world), "camera_workdir": str(camera),
+      "eval_grasps": n, "se_points_at_50pct": round(100 * math.sqrt(0.25 / max(n, 1)), 2),
+      "accuracy": acc,
+      "camera_minus_world": {m: {e: round(acc[f"{m}_camera"][e] - acc[f"{m}_world"][e], 2)
+                                 for e in acc[f"{m}_world"]} for m in ("dggn", "baseline")},
+      "wall_s": round(wall, 1), "python": platform.python_version(),
+  }
+  out = Path(args.out or f"experiments/results/action_frame_{args.recipe}.json")
+  out.parent.mkdir(parents=True, exist_ok=True)
+  out.write_text(json.dumps(result, indent=1) + "\n")
+  print(json.dumps(result, indent=1))
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
