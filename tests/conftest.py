@@ -1,9 +1,11 @@
 """Test ordering for the parallel run README.md writes (`pytest -n 2 --dist loadfile`).
 
-xdist's loadfile mode hands whole files to workers in collection order, so the few files that
-hold most of the time (MJX compiles) go first and the many quick ones fill in behind them; in
-alphabetical order the heaviest files came last and one worker ran them alone. The order changes
-no test and no result: a serial `pytest` runs the same tests in the same order.
+xdist's loadfile mode (with --no-loadscope-reorder) hands whole files to workers in collection
+order, so the few files that hold most of the time (MJX compiles) go first and the many quick ones
+fill in behind them, rather than one worker finishing the heavy late ones alone. A serial `pytest`
+runs in this order too. No test reads another file's results; the one process-wide setting a file
+changes is JAX's compilation cache (test_pipeline's in-process `dggn reproduce`), which changes
+compile times, not results.
 """
 
 # Seconds per file, serial, on the 2-core CPU (pytest --durations, 2026-12-17); heaviest first.

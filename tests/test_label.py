@@ -19,7 +19,8 @@ from dggn_jax.sim.label import LabelJob, label_scenes, shard_seed
 from dggn_jax.sim.primitives import box_asset
 from dggn_jax.sim.settings import TrialSettings
 
-# Same settings and batch as tests/test_sim.py, so one compiled trial serves both files.
+# Same settings and batch as tests/test_sim.py, so one compiled trial serves both files (when one
+# process runs both: serially, or in the same xdist worker).
 SETTINGS = TrialSettings(iterations=10, ls_iterations=10, close_time=0.15, lift_time=0.25,
                          hold_time=0.05)
 JOB = LabelJob(num_seeds=2, per_seed=8, batch_size=32)

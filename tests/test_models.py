@@ -120,12 +120,20 @@ def test_camera_frame_actions_ignore_a_rigid_motion_of_scene_and_camera():
 
 
 def test_configs_without_later_fields_still_match_their_checkpoints():
-  """A config stored before action_frame existed reads back equal, and the default is not stored."""
-  stored = TINY.to_dict()
-  assert "action_frame" not in stored and ModelConfig.from_dict(stored) == TINY
+  """A config stored before action_frame existed (every other field) still matches, both ways."""
+  old = {k: v for k, v in dataclasses.asdict(TINY).items() if k != "action_frame"}
+  assert TINY.to_dict() == old and ModelConfig.from_dict(old) == TINY
   cam = dataclasses.replace(TINY, action_frame="camera")
   assert cam.to_dict()["action_frame"] == "camera" and ModelConfig.from_dict(cam.to_dict()) == cam
   assert cam.shape_part() == TINY.shape_part() != dataclasses.replace(TINY, num_samples=4).shape_part()
+  from dggn_jax.recipe import load_recipe
+  r = load_recipe("quickstart")
+  import hashlib, json
+  before = {k: v for k, v in dataclasses.asdict(r.model).items() if k != "action_frame"}
+  blob = json.dumps(before, sort_keys=True, default=str).encode()  # how the hash was taken before
+  assert r.section_hash("model") == hashlib.sha256(blob).hexdigest()[:16]  # old caches still match
+  assert r.section_hash("model") != dataclasses.replace(r, model=dataclasses.replace(
+      r.model, action_frame="camera")).section_hash("model")
 
 
 def test_upconv_can_be_the_papers_stride2_deconvolution():

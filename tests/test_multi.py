@@ -17,7 +17,7 @@ from dggn_jax.sim.trial import make_mjx_trial
 
 from dggn_jax.sim.reference import reference_trials
 
-from test_sim import BATCH, BOX, SETTINGS, box_trials  # noqa: F401 (a fixture) - one compiled per-scene trial serves both files
+from test_sim import BATCH, BOX, SETTINGS, box_trials  # noqa: F401 (a fixture) - one compiled per-scene trial serves both files in one process
 
 POSE = ObjectPose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
 

@@ -31,7 +31,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
   killed = tmp_path / "killed"
   proc = subprocess.Popen([sys.executable, WORKER, str(killed), "8"], stdout=subprocess.DEVNULL,
                           stderr=subprocess.DEVNULL)
-  deadline = time.time() + 240
+  deadline = time.time() + 480  # generous: under xdist another heavy file shares the 2 cores
   while time.time() < deadline and proc.poll() is None:
     steps = [int(p.name) for p in (killed / "checkpoints").glob("[0-9]*") if p.name.isdigit()]
     if steps and max(steps) >= 4:
@@ -85,6 +85,28 @@ def test_other_config_and_corrupt_checkpoint_are_clear_errors(tmp_path):
       f.write_bytes(b"garbage")
   with pytest.raises(ValueError, match="unreadable"):
     train_stage(train_worker.TINY, train_worker.config(4), data, tmp_path, progress=False)
+
+
+def test_outcome_checkpoints_key_the_action_frame_and_shape_checkpoints_do_not(tmp_path):
+  """A shape network trained for world-frame actions resumes and loads for a camera-frame model;
+  an outcome network does not (that would score it with features it was not trained on)."""
+  import dataclasses
+  from dggn_jax.train.cli import load_params
+  data = train_worker.data()
+  cam = dataclasses.replace(train_worker.TINY, action_frame="camera")
+  shape_dir = tmp_path / "shape"
+  train_stage(train_worker.TINY, train_worker.config(2), data, shape_dir, progress=False)
+  assert train_stage(cam, train_worker.config(2), data, shape_dir, progress=False)["step"] == 2  # resumed
+  load_params(shape_dir, cam)
+  base = dataclasses.replace(train_worker.TINY, use_geometry=False)
+  outcome = TrainConfig(**dict(train_worker.config(2).to_dict(), stage="outcome"))
+  train_stage(base, outcome, data, tmp_path / "outcome", progress=False)
+  load_params(tmp_path / "outcome", base)
+  base_cam = dataclasses.replace(base, action_frame="camera")
+  with pytest.raises(ValueError, match="another model config.*action_frame"):
+    load_params(tmp_path / "outcome", base_cam)
+  with pytest.raises(ValueError, match="another config.*action_frame"):
+    train_stage(base_cam, outcome, data, tmp_path / "outcome", progress=False)
 
 
 def test_balanced_outcome_batches_draw_both_classes_equally():

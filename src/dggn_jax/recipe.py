@@ -93,7 +93,9 @@ class Recipe:
 
   def section_hash(self, name: str) -> str:
     """A short hash of one section (what a finished stage's marker must match)."""
-    blob = json.dumps(_asdict(getattr(self, name)), sort_keys=True, default=str)
+    x = getattr(self, name)
+    # ModelConfig.to_dict leaves out later fields at their default: older workdirs' caches still match.
+    blob = json.dumps(x.to_dict() if isinstance(x, ModelConfig) else _asdict(x), sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
   def to_dict(self) -> dict:

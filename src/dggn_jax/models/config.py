@@ -65,7 +65,9 @@ class ModelConfig:
     return GripperCameraSpec.from_dict(self.gripper_camera)
 
   def shape_part(self) -> "ModelConfig":
-    """This config with the outcome-only fields at their defaults: what a shape network is built by."""
+    """This config with ``use_geometry`` and ``action_frame`` at their defaults: what keys a shape
+    network's checkpoint (its stage state also holds the outcome parameters, so the outcome
+    network's sizes stay in it; only the fields that change no parameter are dropped)."""
     return dataclasses.replace(self, use_geometry=True, action_frame="world")
 
   def to_dict(self) -> dict:

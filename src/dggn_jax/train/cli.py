@@ -12,6 +12,7 @@ shape checkpoint in ``W/train/dggn-shape/``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -31,9 +32,18 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   from dggn_jax.train.loop import trainable_part
   stored = load_config(directory / "checkpoints")
   trained = ModelConfig.from_dict(stored["model"])
-  if trained.shape_part() != model_cfg.shape_part():
-    raise ValueError(f"the network in {directory} was trained with another model config; use the same "
-                     f"--image-size/--depth-mode/--dtype/--projector-impl as its stage, or retrain it")
+  # A shape network is used by both models and by either action frame; an outcome network only
+  # by the config it was trained with (whichever model: use_geometry is the caller's).
+  if stored["train"].get("stage") == "shape":
+    a, b = trained.shape_part(), model_cfg.shape_part()
+  else:
+    a, b = dataclasses.replace(trained, use_geometry=model_cfg.use_geometry), model_cfg
+  if a != b:
+    diff = [f"{f.name}: {getattr(a, f.name)!r} (trained) vs {getattr(b, f.name)!r} (now)"
+            for f in dataclasses.fields(a) if getattr(a, f.name) != getattr(b, f.name)]
+    raise ValueError(f"the network in {directory} was trained with another model config "
+                     f"({'; '.join(diff[:4])}); use the same model settings as its stage "
+                     f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl, recipe [model]), or retrain it")
   graphdef, params = build(trained)
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
   tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
