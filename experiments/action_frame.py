@@ -18,16 +18,12 @@ and with camera-frame actions, the differences, and the binomial standard error 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import platform
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-from joint_finetune import accuracy, copy_parts
+from joint_finetune import accuracy, copy_parts, eval_grasps, finished_workdir, rerun, write_result
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so a camera-frame run can use it as it is).
@@ -36,27 +32,13 @@ _SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe
 
 
 def main(argv=None) -> int:
-  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  ap.add_argument("--workdir", required=True, help="a workdir whose pipeline ran to 'evaluate'")
-  ap.add_argument("--recipe", default="quickstart", help="the recipe that workdir was made with")
-  ap.add_argument("--out", default=None)
-  args = ap.parse_args(argv)
-  world = Path(args.workdir)
-  if not (world / "results" / "evaluation.json").exists():
-    raise SystemExit(f"{world} has no results/evaluation.json: run the pipeline to 'evaluate' first")
+  args, world = finished_workdir(argv, __doc__)
   if json.loads((world / "recipe.json").read_text())["model"].get("action_frame", "world") != "world":
     raise SystemExit(f"{world} was trained with camera-frame actions already; give a world-frame workdir")
   camera = world.with_name(world.name + "_camera")  # an existing one resumes
   copy_parts(world, camera, _SHARED)
-  t0 = time.perf_counter()
-  cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", args.recipe, "--workdir",
-         str(camera), "--stages", "train_dggn", "train_baseline", "evaluate", "--no-progress",
-         "--set", 'model.action_frame="camera"']
-  print(" ".join(cmd), flush=True)
-  subprocess.run(cmd, check=True)
-  wall = time.perf_counter() - t0
-  ev = json.loads((world / "results" / "evaluation.json").read_text())
-  n = sum(ev["eval_grasps"].values())
+  wall = rerun(args.recipe, camera, ["train_dggn", "train_baseline", "evaluate"], 'model.action_frame="camera"')
+  n = eval_grasps(world)
   acc = {f"{m}_{frame}": accuracy(w, m) for m in ("dggn", "baseline") for frame, w in
          (("world", world), ("camera", camera))}
   result = {
@@ -68,10 +50,7 @@ def main(argv=None) -> int:
                                  for e in acc[f"{m}_world"]} for m in ("dggn", "baseline")},
       "wall_s": round(wall, 1), "python": platform.python_version(),
   }
-  out = Path(args.out or f"experiments/results/action_frame_{args.recipe}.json")
-  out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps(result, indent=1) + "\n")
-  print(json.dumps(result, indent=1))
+  write_result(result, Path(args.out or f"experiments/results/action_frame_{args.recipe}.json"))
   return 0
 
 

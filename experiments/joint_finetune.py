@@ -48,6 +48,41 @@ def copy_parts(src: Path, dest: Path, names) -> None:
       shutil.copy2(src / name, dest / name)
 
 
+def eval_grasps(workdir: Path) -> int:
+  """Number of balanced test grasps in a finished workdir's evaluation."""
+  ev = json.loads((workdir / "results" / "evaluation.json").read_text())
+  return sum(ev["eval_grasps"].values())
+
+
+def finished_workdir(argv, description: str) -> tuple[argparse.Namespace, Path]:
+  """The experiments' command line (--workdir, --recipe, --out) and the finished workdir it names."""
+  ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+  ap.add_argument("--workdir", required=True, help="a workdir whose pipeline ran to 'evaluate'")
+  ap.add_argument("--recipe", default="quickstart", help="the recipe that workdir was made with")
+  ap.add_argument("--out", default=None)
+  args = ap.parse_args(argv)
+  workdir = Path(args.workdir)
+  if not (workdir / "results" / "evaluation.json").exists():
+    raise SystemExit(f"{workdir} has no results/evaluation.json: run the pipeline to 'evaluate' first")
+  return args, workdir
+
+
+def rerun(recipe: str, workdir: Path, stages, setting: str) -> float:
+  """``dggn reproduce`` of ``stages`` in ``workdir`` with one ``--set``; returns its wall seconds."""
+  t0 = time.perf_counter()
+  cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", recipe, "--workdir",
+         str(workdir), "--stages", *stages, "--no-progress", "--set", setting]
+  print(" ".join(cmd), flush=True)
+  subprocess.run(cmd, check=True)
+  return time.perf_counter() - t0
+
+
+def write_result(result: dict, out: Path) -> None:
+  out.parent.mkdir(parents=True, exist_ok=True)
+  out.write_text(json.dumps(result, indent=1) + "\n")
+  print(json.dumps(result, indent=1))
+
+
 def _train_seconds(workdir: Path) -> list:
   """Wall time of each call of the train_dggn stage (the first trains; a resumed one checks)."""
   rec = json.loads((workdir / "stages.json").read_text())["train_dggn"]
@@ -55,29 +90,15 @@ def _train_seconds(workdir: Path) -> list:
 
 
 def main(argv=None) -> int:
-  ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  ap.add_argument("--workdir", required=True, help="a workdir whose pipeline ran to 'evaluate'")
-  ap.add_argument("--recipe", default="quickstart", help="the recipe that workdir was made with")
-  ap.add_argument("--out", default=None)
-  args = ap.parse_args(argv)
-  frozen = Path(args.workdir)
-  if not (frozen / "results" / "evaluation.json").exists():
-    raise SystemExit(f"{frozen} has no results/evaluation.json: run the pipeline to 'evaluate' first")
+  args, frozen = finished_workdir(argv, __doc__)
   recipe_json = json.loads((frozen / "recipe.json").read_text())
   if not recipe_json["outcome"].get("freeze_shape", True):
     raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
   joint = frozen.with_name(frozen.name + "_joint")  # an existing one resumes
   copy_parts(frozen, joint, _SHARED)
-  t0 = time.perf_counter()
-  cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", args.recipe, "--workdir",
-         str(joint), "--stages", "train_dggn", "evaluate", "--no-progress",
-         "--set", "outcome.freeze_shape=false"]
-  print(" ".join(cmd), flush=True)
-  subprocess.run(cmd, check=True)
-  wall = time.perf_counter() - t0
+  wall = rerun(args.recipe, joint, ["train_dggn", "evaluate"], "outcome.freeze_shape=false")
   a_frozen, a_joint = accuracy(frozen), accuracy(joint)
-  ev = json.loads((frozen / "results" / "evaluation.json").read_text())
-  n = sum(ev["eval_grasps"].values())
+  n = eval_grasps(frozen)
   result = {
       "experiment": "joint fine-tuning of the shape network in DGGN's outcome stage",
       "recipe": args.recipe, "frozen_workdir": str(frozen), "joint_workdir": str(joint),
@@ -87,10 +108,7 @@ def main(argv=None) -> int:
       "train_dggn_s_per_call": {"frozen": _train_seconds(frozen), "joint": _train_seconds(joint)},
       "wall_s": round(wall, 1), "python": platform.python_version(),
   }
-  out = Path(args.out or f"experiments/results/joint_finetune_{args.recipe}.json")
-  out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps(result, indent=1) + "\n")
-  print(json.dumps(result, indent=1))
+  write_result(result, Path(args.out or f"experiments/results/joint_finetune_{args.recipe}.json"))
   return 0
 
 

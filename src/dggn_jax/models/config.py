@@ -9,8 +9,8 @@ from dggn_jax.geometry import VoxelGrid
 from dggn_jax.rig import DEFAULT_GRID, DEFAULT_GRIPPER_CAMERA, GripperCameraSpec
 
 
-# Fields added after checkpoints were first written, with the default that older ones imply.
-_ADDED_LATER = {"action_frame": "world"}
+# Fields added after checkpoints were first written: older ones imply their defaults.
+_ADDED_LATER = ("action_frame",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,13 +68,13 @@ class ModelConfig:
     """This config with ``use_geometry`` and ``action_frame`` at their defaults: what keys a shape
     network's checkpoint (its stage state also holds the outcome parameters, so the outcome
     network's sizes stay in it; only the fields that change no parameter are dropped)."""
-    return dataclasses.replace(self, use_geometry=True, action_frame="world")
+    return dataclasses.replace(self, use_geometry=True, action_frame=ModelConfig.action_frame)
 
   def to_dict(self) -> dict:
     """All fields, except those added after checkpoints were first written (``_ADDED_LATER``),
     which are stored only when not at their default: so older checkpoints' configs still match."""
-    d = dataclasses.asdict(self)
-    return {k: v for k, v in d.items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
+    default = {f.name: f.default for f in dataclasses.fields(self)}
+    return {k: v for k, v in dataclasses.asdict(self).items() if not (k in _ADDED_LATER and v == default[k])}
 
   @classmethod
   def from_dict(cls, d: dict) -> "ModelConfig":

@@ -16,7 +16,8 @@ import orbax.checkpoint as ocp
 from dggn_jax.io import atomic_write_json, read_json
 
 
-def _diff(a: dict, b: dict) -> list[str]:
+def config_diff(a: dict, b: dict) -> list[str]:
+  """One line "key: a (checkpoint) vs b (now)" per key whose values differ between two config dicts."""
   keys = sorted(set(a) | set(b))
   return [f"{k}: {a.get(k)!r} (checkpoint) vs {b.get(k)!r} (now)" for k in keys if a.get(k) != b.get(k)]
 
@@ -34,7 +35,7 @@ class Checkpointer:
         diffs = []
         for part in sorted(set(stored) | set(self.config)):
           a, b = stored.get(part, {}), self.config.get(part, {})
-          diffs += [f"{part}.{d}" for d in _diff(a, b)] if isinstance(a, dict) and isinstance(b, dict) \
+          diffs += [f"{part}.{d}" for d in config_diff(a, b)] if isinstance(a, dict) and isinstance(b, dict) \
               else ([f"{part}: differs"] if a != b else [])
         raise ValueError(f"the checkpoint in {self.directory} was made with another config "
                          f"({'; '.join(diffs[:6])}). Use another workdir, or delete it to start over.")

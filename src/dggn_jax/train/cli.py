@@ -28,7 +28,7 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   """Parameters of the latest checkpoint in ``directory`` (built for ``model_cfg``)."""
   from dggn_jax.models import build
   from dggn_jax.train import steps
-  from dggn_jax.train.checkpoint import Checkpointer, load_config
+  from dggn_jax.train.checkpoint import Checkpointer, config_diff, load_config
   from dggn_jax.train.loop import trainable_part
   stored = load_config(directory / "checkpoints")
   trained = ModelConfig.from_dict(stored["model"])
@@ -39,8 +39,7 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   else:
     a, b = dataclasses.replace(trained, use_geometry=model_cfg.use_geometry), model_cfg
   if a != b:
-    diff = [f"{f.name}: {getattr(a, f.name)!r} (trained) vs {getattr(b, f.name)!r} (now)"
-            for f in dataclasses.fields(a) if getattr(a, f.name) != getattr(b, f.name)]
+    diff = config_diff(dataclasses.asdict(a), dataclasses.asdict(b))
     raise ValueError(f"the network in {directory} was trained with another model config "
                      f"({'; '.join(diff[:4])}); use the same model settings as its stage "
                      f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl, recipe [model]), or retrain it")
