@@ -12,7 +12,9 @@ Configurations ("stage" below):
   dggn       DGGN's outcome stage: frozen shape network + the local 48 x 48 projection
   baseline   the baseline CNN's outcome stage (no shape network, no projector)
 each at several batch sizes, float32 / bfloat16 (ModelConfig.dtype) and, for the two stages that
-use the projector, projector_impl xla / pallas (pallas on GPU only).
+use the projector, projector_impl xla / pallas (pallas on GPU only). The outcome stages draw the
+gripper into every image as the default model does (``--pregrasp gripper``); ``--pregrasp scene``
+times them without, so two runs give what drawing costs.
 
 Per configuration: lower and compile time and the first step apart from the steady state;
 the median of N steps each synchronised with block_until_ready (the headline), the mean of N
@@ -99,13 +101,14 @@ def _widths(size: int, default: tuple[int, ...]) -> tuple[int, ...]:
   return tuple(default[:n]) if n <= len(default) else tuple(default) + (default[-1],) * (n - len(default))
 
 
-def model_config(stage: str, size: int, dtype: str, impl: str):
+def model_config(stage: str, size: int, dtype: str, impl: str, pregrasp: str = "gripper"):
   from dggn_jax.models import ModelConfig
   base = ModelConfig()
   return ModelConfig(use_geometry=stage != "baseline", image_size=size,
                      shape_widths=_widths(size, base.shape_widths),
                      state_widths=_widths(size, base.state_widths), dtype=dtype,
-                     projector_impl=impl if stage != "baseline" else "xla")
+                     projector_impl=impl if stage != "baseline" else "xla",
+                     pregrasp=pregrasp if stage != "shape" else "scene")
 
 
 def train_config(stage: str, batch: int):
@@ -189,7 +192,7 @@ class Runner:
     from dggn_jax.train import loop, steps
 
     stage, size, batch = c["stage"], c["size"], c["batch"]
-    model_cfg = model_config(stage, size, c["dtype"], c["impl"])
+    model_cfg = model_config(stage, size, c["dtype"], c["impl"], c["pregrasp"])
     cfg = train_config(stage, batch)
     data, views = cache.get(size)
     mesh = steps.data_mesh()
@@ -265,6 +268,7 @@ def run_config(c: dict, cache: DataCache, args, keep: dict) -> dict:
   from its own run, else compiled here), so that both see the same machine load.
   """
   load0 = os.getloadavg()[0]
+  c = dict(c, pregrasp=args.pregrasp)
   if c["feed"] == "premade":
     base = dict(c, feed="sampled")
     sampled = keep.pop(_name(base), None) or Runner(base, cache, premade=False)
@@ -472,6 +476,9 @@ def parse(argv=None):
   ap.add_argument("--pipeline-batches", type=_ints, default=None,
                   help="batches of the premade-batch comparison (default the anchor)")
   ap.add_argument("--no-pipeline", action="store_true", help="skip the premade-batch comparison")
+  ap.add_argument("--pregrasp", choices=("scene", "gripper"), default="gripper",
+                  help="the outcome stages' model.pregrasp: gripper (the default model) draws the "
+                       "gripper into every image in the step, scene does not (what drawing costs)")
   ap.add_argument("--scenes", type=int, default=None, help="synthetic scenes on device (gpu 16, cpu 8)")
   ap.add_argument("--grasps-per-scene", type=int, default=None, help="synthetic grasps per scene")
   ap.add_argument("--warmup", type=int, default=None, help="untimed steps after the first")
@@ -533,7 +540,7 @@ def main(argv=None):
                "each config records the 1-min load average before and after)" if dev.platform == "cpu"
                else f"{dev.device_kind} figures"),
       "settings": {k: getattr(args, k) for k in (
-          "stages", "sizes", "batches", "anchor", "dtypes", "impls", "pipeline_batches", "no_pipeline",
+          "stages", "sizes", "batches", "anchor", "dtypes", "impls", "pipeline_batches", "no_pipeline", "pregrasp",
           "scenes", "grasps_per_scene", "warmup", "steps", "pipelined_steps", "max_timed_s",
           "time_budget")},
       "model_configs": {}, "data": {}, "configs": {}, "skipped": [], "errors": []}
@@ -543,7 +550,7 @@ def main(argv=None):
     for st in STAGES:
       try:
         result["model_configs"][f"{st}/{size}"] = {
-            k: v for k, v in dataclasses.asdict(model_config(st, size, "float32", "xla")).items()
+            k: v for k, v in dataclasses.asdict(model_config(st, size, "float32", "xla", args.pregrasp)).items()
             if k not in ("dtype", "projector_impl")}
       except ValueError as e:
         raise SystemExit(str(e))

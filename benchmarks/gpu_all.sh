@@ -6,13 +6,17 @@
 # it: TRAIN_LIMIT (100), PROFILE_LIMIT (200, variants in PROFILE_VARIANTS), RENDER_LIMIT (50),
 # LABEL_LIMIT (180), DATA_LIMIT (0: the paper-scale recipe's data factory, stages objects, render,
 # label and eval_label with C MuJoCo labels on all cores, for #7's stage table; its stages.json
-# comes back as $OUT/vr101_data_stages.json); TRAIN_ARGS are passed to bench_train.py.
+# comes back as $OUT/vr101_data_stages.json); TRAIN_ARGS are passed to bench_train.py;
+# PREGRASP_LIMIT (0) times the outcome stages again without the gripper drawn into the images
+# (model.pregrasp="scene", $OUT/train_gpu_scene.json) against TRAIN_LIMIT's default-model steps.
 # Usage (device tool, carry .whl): bash benchmarks/gpu_all.sh
 # Short call when device time is scarce (~5 min): TRAIN_LIMIT=100 PROFILE_LIMIT=0 RENDER_LIMIT=0 \
 #   LABEL_LIMIT=0 DATA_LIMIT=170 bash benchmarks/gpu_all.sh
 . benchmarks/device_env.sh
 part() { local limit=$1; shift; [ "$limit" = 0 ] && return; timeout -k 5 $limit "$@" 2>&1 | grep -v warp | tail -25; date +%T; }
 part ${TRAIN_LIMIT:-100} python benchmarks/bench_train.py --mode gpu --time-budget $(( ${TRAIN_LIMIT:-100} - 40 )) ${TRAIN_ARGS} --out $OUT/train_gpu.json
+part ${PREGRASP_LIMIT:-0} python benchmarks/bench_train.py --mode gpu --time-budget $(( ${PREGRASP_LIMIT:-0} - 40 )) \
+  --pregrasp scene --stages dggn,baseline --batches 256 --no-pipeline --out $OUT/train_gpu_scene.json
 part ${PROFILE_LIMIT:-200} python benchmarks/profile_mjx_step.py --object cup_000 --batch 8192 --steps 50 \
   --variants ${PROFILE_VARIANTS:-label iter1 nocontact} --out $OUT/profile_step_gpu.json
 part ${RENDER_LIMIT:-50} python benchmarks/bench_render.py --backend mjx --sections 32 128 --scenes 8 --workers 16 --out $OUT/render_gpu.json

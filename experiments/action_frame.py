@@ -1,7 +1,7 @@
 """World-frame or camera-frame actions for the outcome networks? (issue 5)
 
-Both outcome networks see the static scene's RGBD plus the 6-DOF action (we do not render the
-gripper into the pre-grasp image, see ``models/networks.py``). By default the action is the grasp
+Both outcome networks see the scene's RGBD (with or without the gripper drawn in, as the given
+workdir was trained; ``model.pregrasp``) plus the 6-DOF action. By default the action is the grasp
 pose in the world frame, so to judge it a network must relate world coordinates to where the
 object is in an image taken from a view it is also told; ``model.action_frame="camera"`` gives it
 the pose in that view's camera frame instead. This takes a finished workdir (any recipe), copies
@@ -18,12 +18,11 @@ and with camera-frame actions, the differences, and the binomial standard error 
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 from pathlib import Path
 
-from joint_finetune import accuracy, copy_parts, eval_grasps, finished_workdir, rerun, write_result
+from joint_finetune import accuracy, copy_parts, eval_grasps, finished_workdir, rerun, trained_inputs, write_result
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so a camera-frame run can use it as it is).
@@ -33,11 +32,14 @@ _SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe
 
 def main(argv=None) -> int:
   args, world = finished_workdir(argv, __doc__)
-  if json.loads((world / "recipe.json").read_text())["model"].get("action_frame", "world") != "world":
+  pinned = trained_inputs(world)
+  if 'model.action_frame="world"' not in pinned:
     raise SystemExit(f"{world} was trained with camera-frame actions already; give a world-frame workdir")
   camera = world.with_name(world.name + "_camera")  # an existing one resumes
   copy_parts(world, camera, _SHARED)
-  wall = rerun(args.recipe, camera, ["train_dggn", "train_baseline", "evaluate"], 'model.action_frame="camera"')
+  pregrasp = [x for x in pinned if x.startswith("model.pregrasp")]  # the same image input as there
+  wall = rerun(args.recipe, camera, ["train_dggn", "train_baseline", "evaluate"], 'model.action_frame="camera"',
+               *pregrasp)
   n = eval_grasps(world)
   acc = {f"{m}_{frame}": accuracy(w, m) for m in ("dggn", "baseline") for frame, w in
          (("world", world), ("camera", camera))}

@@ -35,6 +35,20 @@ def accuracy(workdir: Path, model: str = "dggn") -> dict:
   return {elev: cells["all"] for elev, cells in ev["outcome"][model].items()}
 
 
+def trained_inputs(workdir: Path, model: str = "dggn") -> list[str]:
+  """``--set`` settings that pin the outcome networks' input options (``model.pregrasp``,
+  ``model.action_frame``) to what ``model``'s outcome network in ``workdir`` was trained with (its
+  checkpoint's config; ``recipe.json`` follows whichever recipe ran there last), so that a rerun
+  changes only what an experiment means to change."""
+  from dggn_jax.models import ModelConfig
+  from dggn_jax.train.checkpoint import load_config
+  path = workdir / "train" / f"{model}-outcome" / "checkpoints"
+  if not (path / "config.json").exists():
+    raise SystemExit(f"{workdir} has no trained {model} outcome network ({path}); run the pipeline first")
+  cfg = ModelConfig.from_dict(load_config(path)["model"])
+  return [f'model.pregrasp="{cfg.pregrasp}"', f'model.action_frame="{cfg.action_frame}"']
+
+
 def copy_parts(src: Path, dest: Path, names) -> None:
   """Copy the named files and folders of workdir ``src`` into ``dest`` (those already there stay)."""
   dest.mkdir(parents=True, exist_ok=True)
@@ -54,12 +68,15 @@ def eval_grasps(workdir: Path) -> int:
   return sum(ev["eval_grasps"].values())
 
 
-def finished_workdir(argv, description: str) -> tuple[argparse.Namespace, Path]:
-  """The experiments' command line (--workdir, --recipe, --out) and the finished workdir it names."""
+def finished_workdir(argv, description: str, add_arguments=None) -> tuple[argparse.Namespace, Path]:
+  """The experiments' command line (--workdir, --recipe, --out, and what ``add_arguments(parser)``
+  adds) and the finished workdir it names."""
   ap = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--workdir", required=True, help="a workdir whose pipeline ran to 'evaluate'")
   ap.add_argument("--recipe", default="quickstart", help="the recipe that workdir was made with")
   ap.add_argument("--out", default=None)
+  if add_arguments is not None:
+    add_arguments(ap)
   args = ap.parse_args(argv)
   workdir = Path(args.workdir)
   if not (workdir / "results" / "evaluation.json").exists():
@@ -67,11 +84,13 @@ def finished_workdir(argv, description: str) -> tuple[argparse.Namespace, Path]:
   return args, workdir
 
 
-def rerun(recipe: str, workdir: Path, stages, setting: str) -> float:
-  """``dggn reproduce`` of ``stages`` in ``workdir`` with one ``--set``; returns its wall seconds."""
+def rerun(recipe: str, workdir: Path, stages, *settings: str) -> float:
+  """``dggn reproduce`` of ``stages`` in ``workdir`` with a ``--set`` per setting; returns its wall seconds."""
   t0 = time.perf_counter()
   cmd = [sys.executable, "-m", "dggn_jax.cli", "reproduce", "--recipe", recipe, "--workdir",
-         str(workdir), "--stages", *stages, "--no-progress", "--set", setting]
+         str(workdir), "--stages", *stages, "--no-progress"]
+  for setting in settings:
+    cmd += ["--set", setting]
   print(" ".join(cmd), flush=True)
   subprocess.run(cmd, check=True)
   return time.perf_counter() - t0
@@ -96,7 +115,8 @@ def main(argv=None) -> int:
     raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
   joint = frozen.with_name(frozen.name + "_joint")  # an existing one resumes
   copy_parts(frozen, joint, _SHARED)
-  wall = rerun(args.recipe, joint, ["train_dggn", "evaluate"], "outcome.freeze_shape=false")
+  wall = rerun(args.recipe, joint, ["train_dggn", "evaluate"], "outcome.freeze_shape=false",
+               *trained_inputs(frozen))
   a_frozen, a_joint = accuracy(frozen), accuracy(joint)
   n = eval_grasps(frozen)
   result = {

@@ -10,7 +10,9 @@ import pytest
 from dggn_jax.models import ModelConfig, build
 from dggn_jax.models.networks import apply
 
-TINY = ModelConfig(image_size=32, shape_widths=(8, 16, 16), state_widths=(8, 16, 16),
+# pregrasp="scene": these unit tests feed the networks directly, without projection matrices (the
+# default, "gripper", has its own tests below and in test_plan_eval / test_pregrasp).
+TINY = ModelConfig(pregrasp="scene", image_size=32, shape_widths=(8, 16, 16), state_widths=(8, 16, 16),
                    decoder_widths=(16, 8, 8), identity_dim=32, state_dim=16, local_widths=(8, 8),
                    local_dim=8, hidden_dim=16, num_samples=8,
                    gripper_camera={"height": 16, "width": 16, "fovy_deg": 60.0, "standoff": 0.1,
@@ -94,6 +96,8 @@ def test_bad_configs_raise():
     ModelConfig.from_dict({"widthz": 3})
   with pytest.raises(ValueError, match="action_frame"):
     ModelConfig(action_frame="gripper")
+  with pytest.raises(ValueError, match="pregrasp"):
+    ModelConfig(pregrasp="render")
 
 
 def test_camera_frame_actions_ignore_a_rigid_motion_of_scene_and_camera():
@@ -119,21 +123,62 @@ def test_camera_frame_actions_ignore_a_rigid_motion_of_scene_and_camera():
                          apply(gd_w, params_w, "predict", rgbd, view, in_cam), atol=1e-5)
 
 
+EARLIER = {"action_frame": "world", "pregrasp": "scene"}  # later fields: what configs had before them
+LATER = {"action_frame": "camera", "pregrasp": "gripper"}  # another value of each
+
+
 def test_configs_without_later_fields_still_match_their_checkpoints():
-  """A config stored before action_frame existed (every other field) still matches, both ways."""
-  old = {k: v for k, v in dataclasses.asdict(TINY).items() if k != "action_frame"}
-  assert TINY.to_dict() == old and ModelConfig.from_dict(old) == TINY
-  cam = dataclasses.replace(TINY, action_frame="camera")
-  assert cam.to_dict()["action_frame"] == "camera" and ModelConfig.from_dict(cam.to_dict()) == cam
-  assert cam.shape_part() == TINY.shape_part() != dataclasses.replace(TINY, num_samples=4).shape_part()
+  """A config stored before action_frame and pregrasp existed (every other field) still reads as
+  the model it was (static scene, world-frame actions), both ways; with another value each field is
+  stored and changes the model hash, and the default draws the gripper (a new hash)."""
+  earlier = dataclasses.replace(TINY, **EARLIER)
+  old = {k: v for k, v in dataclasses.asdict(earlier).items() if k not in EARLIER}
+  assert earlier.to_dict() == old and ModelConfig.from_dict(old) == earlier
+  assert ModelConfig().pregrasp == "gripper" and ModelConfig().to_dict()["pregrasp"] == "gripper"
   from dggn_jax.recipe import load_recipe
   r = load_recipe("quickstart")
+  r_old = dataclasses.replace(r, model=dataclasses.replace(r.model, **EARLIER))
   import hashlib, json
-  before = {k: v for k, v in dataclasses.asdict(r.model).items() if k != "action_frame"}
+  before = {k: v for k, v in dataclasses.asdict(r_old.model).items() if k not in EARLIER}
   blob = json.dumps(before, sort_keys=True, default=str).encode()  # how the hash was taken before
-  assert r.section_hash("model") == hashlib.sha256(blob).hexdigest()[:16]  # old caches still match
-  assert r.section_hash("model") != dataclasses.replace(r, model=dataclasses.replace(
-      r.model, action_frame="camera")).section_hash("model")
+  assert r_old.section_hash("model") == hashlib.sha256(blob).hexdigest()[:16]  # old caches still match
+  for field, value in LATER.items():
+    cfg = dataclasses.replace(earlier, **{field: value})
+    assert cfg.to_dict()[field] == value and ModelConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.shape_part() == earlier.shape_part() != dataclasses.replace(TINY, num_samples=4).shape_part()
+    assert r_old.section_hash("model") != dataclasses.replace(r_old, model=dataclasses.replace(
+        r_old.model, **{field: value})).section_hash("model")
+
+
+def test_gripper_pregrasp_net_is_the_scene_net_fed_the_drawn_image():
+  """pregrasp="gripper": the same parameters as the scene model, and the state encoder sees the
+  image with the gripper drawn in (so different logits); it needs the projection matrices."""
+  from dggn_jax import geometry, pregrasp
+  b = 3
+  rgbd, _, _ = _batch(b)
+  rgbd = rgbd.at[..., 3].set(0.5)  # the scene at Z_far: wherever the gripper is seen, it is drawn
+  eye = jnp.array([0.3, -0.2, 0.3])
+  view = jnp.tile(geometry.invert_transform(geometry.look_at(eye, jnp.zeros(3))), (b, 1, 1))
+  proj = jnp.tile(geometry.perspective(1.0, 1.0, 0.1, 0.8), (b, 1, 1))
+  R = geometry.look_at(eye, jnp.zeros(3))[:3, :3] @ jnp.diag(jnp.array([1.0, -1.0, -1.0]))  # approach along the view
+  action = jnp.stack([geometry.transform_to_action(geometry.make_transform(R, jnp.array([dx, 0.0, 0.02])))
+                      for dx in (0.0, 0.02, -0.03)])
+  for geom in (True, False):
+    scene = dataclasses.replace(TINY, use_geometry=geom, pregrasp="scene")
+    gd_s, params = build(scene)
+    gd_g, params_g = build(dataclasses.replace(scene, pregrasp="gripper"))
+    assert jax.tree.map(jnp.shape, params) == jax.tree.map(jnp.shape, params_g)
+    drawn = jax.vmap(pregrasp.draw_gripper)(rgbd, view, proj, action)
+    assert float(jnp.mean(jnp.any(drawn != rgbd, -1))) > 0.05  # the gripper fills part of each image
+    got = apply(gd_g, params, "predict", rgbd, view, action, proj)
+    extra = ()
+    if geom:  # the shape network still sees the static scene, as in the paper
+      identity = apply(gd_s, params, "shape.encode", rgbd[:, None], view[:, None])
+      extra = (identity, apply(gd_s, params, "local_view", apply(gd_s, params, "shape.decoder", identity), action))
+    np.testing.assert_allclose(got, apply(gd_s, params, "outcome", drawn, view, action, *extra), rtol=1e-4, atol=1e-5)
+    assert not np.allclose(got, apply(gd_s, params, "predict", rgbd, view, action), atol=1e-5)
+    with pytest.raises(ValueError, match="projection"):
+      apply(gd_g, params, "predict", rgbd, view, action)
 
 
 def test_upconv_can_be_the_papers_stride2_deconvolution():

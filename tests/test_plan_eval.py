@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dggn_jax import plan, plan_eval, report
+from dggn_jax import geometry as geometry_lib, plan, plan_eval, report
 from dggn_jax.models import ModelConfig, build
 from dggn_jax.models.networks import apply
 from dggn_jax.rig import DEFAULT_RIG
@@ -57,11 +57,11 @@ def test_success_table_and_relative_improvement():
   assert rel == {"all": pytest.approx(20.0), "mug": None}
 
 
-@pytest.mark.parametrize("geometry", [True, False])
-def test_grouped_prediction_equals_repeated_rows(geometry):
+@pytest.mark.parametrize("geometry,pregrasp", [(True, "scene"), (False, "scene"), (True, "gripper")])
+def test_grouped_prediction_equals_repeated_rows(geometry, pregrasp):
   cfg = ModelConfig(use_geometry=geometry, image_size=32, identity_dim=16, shape_widths=(8, 8),
                     decoder_widths=(8, 8, 4), state_widths=(8, 8), state_dim=16, local_widths=(8,),
-                    local_dim=8, hidden_dim=16, num_samples=8)
+                    local_dim=8, hidden_dim=16, num_samples=8, pregrasp=pregrasp)
   graphdef, params = build(cfg)
   k = jax.random.split(jax.random.PRNGKey(0), 3)
   m, n = 2, 3
@@ -69,8 +69,10 @@ def test_grouped_prediction_equals_repeated_rows(geometry):
   view = jnp.tile(jnp.eye(4), (m, 1, 1)).at[:, 2, 3].set(-0.4)
   acts = jnp.concatenate([jax.random.normal(k[1], (m, n, 3)) * 0.05 + jnp.array([0, 0, 0.1]),
                           jax.random.normal(k[2], (m, n, 3)) * 0.3], -1)
-  grouped = apply(graphdef, params, "predict_grouped", rgbd, view, acts)
-  flat = apply(graphdef, params, "predict", jnp.repeat(rgbd, n, 0), jnp.repeat(view, n, 0), acts.reshape(-1, 6))
+  proj = jnp.tile(geometry_lib.perspective(1.0, 1.0, 0.1, 0.8), (m, 1, 1))
+  grouped = apply(graphdef, params, "predict_grouped", rgbd, view, acts, proj)
+  flat = apply(graphdef, params, "predict", jnp.repeat(rgbd, n, 0), jnp.repeat(view, n, 0), acts.reshape(-1, 6),
+               jnp.repeat(proj, n, 0))
   assert grouped.shape == (m, n)
   np.testing.assert_allclose(np.asarray(grouped).ravel(), np.asarray(flat), rtol=1e-4, atol=1e-5)
 

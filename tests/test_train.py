@@ -88,8 +88,9 @@ def test_other_config_and_corrupt_checkpoint_are_clear_errors(tmp_path):
 
 
 def test_outcome_checkpoints_key_the_action_frame_and_shape_checkpoints_do_not(tmp_path):
-  """A shape network trained for world-frame actions resumes and loads for a camera-frame model;
-  an outcome network does not (that would score it with features it was not trained on)."""
+  """A shape network trained for world-frame actions resumes and loads for a camera-frame model
+  (or one that does not draw the gripper); an outcome network does not (that would score it with
+  features it was not trained on)."""
   import dataclasses
   from dggn_jax.train.cli import load_params
   data = train_worker.data()
@@ -107,6 +108,9 @@ def test_outcome_checkpoints_key_the_action_frame_and_shape_checkpoints_do_not(t
     load_params(tmp_path / "outcome", base_cam)
   with pytest.raises(ValueError, match="another config.*action_frame"):
     train_stage(base_cam, outcome, data, tmp_path / "outcome", progress=False)
+  with pytest.raises(ValueError, match="another model config.*pregrasp"):  # what the state encoder saw
+    load_params(tmp_path / "outcome", dataclasses.replace(base, pregrasp="scene"))
+  load_params(shape_dir, dataclasses.replace(train_worker.TINY, pregrasp="scene"))  # shape: either
 
 
 def test_balanced_outcome_batches_draw_both_classes_equally():

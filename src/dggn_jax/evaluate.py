@@ -39,15 +39,16 @@ def _cached_jit(kind: str, graphdef, make, *key):
 
 
 def _predict_fn(graphdef):
-  return _cached_jit("predict", graphdef, lambda: lambda p, rgbd, view, action: apply(
-      graphdef, p, "predict", rgbd, view, action))
+  return _cached_jit("predict", graphdef, lambda: lambda p, rgbd, view, action, proj: apply(
+      graphdef, p, "predict", rgbd, view, action, proj))
 
 
 def grouped_logits_fn(graphdef):
   """The jitted ``DGGN.predict_grouped`` of a model: (params, rgbd (M, H, W, 4), view (M, 4, 4),
-  actions (M, K, 6)) -> logits (M, K); one per model, shared by evaluation and planning."""
-  return _cached_jit("grouped", graphdef, lambda: lambda p, rgbd, view, actions: apply(
-      graphdef, p, "predict_grouped", rgbd, view, actions))
+  actions (M, K, 6), projection (M, 4, 4)) -> logits (M, K); one per model, shared by evaluation
+  and planning."""
+  return _cached_jit("grouped", graphdef, lambda: lambda p, rgbd, view, actions, proj: apply(
+      graphdef, p, "predict_grouped", rgbd, view, actions, proj))
 
 
 def category_percent(values: np.ndarray, categories: np.ndarray) -> dict:
@@ -75,7 +76,7 @@ def outcome_logits(graphdef, params, views: SceneViews, grasps: Grasps, view_ind
     pad = size - len(idx)  # one compiled shape for every batch
     s, v, a = (np.concatenate([x, np.repeat(x[:1], pad, 0)]) for x in (s, v, np.asarray(grasps.action)[idx]))
     rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)
-    out.append(np.asarray(predict(params, rgbd, views.view[s, v], jnp.asarray(a)))[:len(idx)])
+    out.append(np.asarray(predict(params, rgbd, views.view[s, v], jnp.asarray(a), views.projection[s, v]))[:len(idx)])
   return np.concatenate(out) if out else np.zeros(0, np.float32)
 
 
@@ -102,7 +103,8 @@ def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
     rows = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
     s = used[rows]
     rgbd = preprocess_rgbd(views.rgb[s, view], views.depth[s, view], views.near, views.far)
-    out[idx] = np.asarray(fn(params, rgbd, views.view[s, view], jnp.asarray(actions[rows])))[:len(idx)]
+    out[idx] = np.asarray(fn(params, rgbd, views.view[s, view], jnp.asarray(actions[rows]),
+                             views.projection[s, view]))[:len(idx)]
   return out[inverse, slot]
 
 

@@ -80,11 +80,11 @@ def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_c
   from its own view; the shape network runs once per search (``DGGN.predict_grouped``)."""
   s, v = searches.scene, searches.view
   rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)
-  view = views.view[s, v]
+  view, proj = views.view[s, v], views.projection[s, v]
   m = len(s)
   score = grouped_logits_fn(graphdef)
-  return lambda cands: score(params, rgbd, view,
-                             jnp.asarray(cands, jnp.float32).reshape(m, num_candidates, 6)).reshape(-1)
+  return lambda cands: score(params, rgbd, view, jnp.asarray(cands, jnp.float32).reshape(m, num_candidates, 6),
+                             proj).reshape(-1)
 
 
 def run_planning(graphdef, params, views: SceneViews, searches: Searches, planner: plan.Planner,

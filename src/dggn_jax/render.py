@@ -143,9 +143,10 @@ def shade(geom_rgb: np.ndarray, normals: np.ndarray, dirs: np.ndarray, hit: np.n
   return np.clip(np.round(c * 255.0), 0, 255).astype(np.uint8)
 
 
-def cast_rays(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray, dirs: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-  """Cast rays from ``origin`` (3,) along ``dirs`` (N, 3) at the table and visual mesh (groups 0, 2).
+def cast_rays(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray, dirs: np.ndarray,
+              groups=(TABLE_GROUP, VISUAL_GROUP)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+  """Cast rays from ``origin`` (3,) along ``dirs`` (N, 3) at the geoms of ``groups`` (by default the
+  table and the visual mesh, groups 0 and 2).
 
   Returns dist (N,) in units of each direction's length (-1 = no hit), geomid (N,) int32 (-1 = no
   hit) and the hit surfaces' world normals (N, 3). Exact-zero direction components are nudged to
@@ -159,9 +160,9 @@ def cast_rays(model: mujoco.MjModel, data: mujoco.MjData, origin: np.ndarray, di
   geomid = np.empty(n, np.int32)
   dist = np.empty(n, np.float64)
   normal = np.empty(3 * n, np.float64)
-  groups = np.zeros(6, np.uint8)
-  groups[[TABLE_GROUP, VISUAL_GROUP]] = 1
-  mujoco.mj_multiRay(model, data, np.asarray(origin, np.float64).reshape(3), vec.ravel(), groups, 1,
+  group_mask = np.zeros(6, np.uint8)
+  group_mask[list(groups)] = 1
+  mujoco.mj_multiRay(model, data, np.asarray(origin, np.float64).reshape(3), vec.ravel(), group_mask, 1,
                      -1, geomid, dist, normal, n, mujoco.mjMAXVAL)
   return dist, geomid, normal.reshape(n, 3)
 

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dggn_jax import geometry, projector, viz
+from dggn_jax import geometry, pregrasp, projector, viz
 from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
@@ -161,8 +161,10 @@ def _one_per_category(scenes, n: int) -> list[int]:
 
 
 def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int = 3) -> Path:
-  """Successful and failed evaluation grasps: the grasp drawn in the input view, and DGGN's local
-  48x48 depth and silhouette from the predicted grid next to the same from the true grid."""
+  """Successful and failed evaluation grasps: the grasp in the input view (the pre-grasp image, the
+  open gripper drawn in by ``dggn_jax.pregrasp``, when the model sees it so; the dot marks the grasp
+  centre), and DGGN's local 48x48 depth and silhouette from the predicted grid next to the same from
+  the true grid."""
   cfg = pipe.recipe.model
   graphdef, _ = build(pipe.model_config("dggn"))
   params = pipe.params("dggn", "outcome")
@@ -183,11 +185,16 @@ def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int =
     lp = np.asarray(local(params, occ, a[None]))[0]
     lt = np.asarray(local(params, gt, a[None]))[0]
     px = viz.project_points(np.asarray(views.view[s, v]), np.asarray(views.projection[s, v]), a[None, :3], H, W)
-    scene_img = viz.draw_trajectory(np.asarray(views.rgb[s, v]), px, np.array([labels[g]]), scale=1)
+    img = np.asarray(views.rgb[s, v])
+    if cfg.pregrasp == "gripper":  # what the state encoder saw: the gripper drawn in
+      drawn = pregrasp.draw_gripper(rgbd[0], views.view[s, v], views.projection[s, v], jnp.asarray(a))
+      img = np.round((np.asarray(drawn[..., :3]) + 0.5) * 255.0).astype(np.uint8)
+    scene_img = viz.draw_trajectory(img, px, np.array([labels[g]]), scale=1)
     to_rgb = lambda x: viz.colormap(x[..., 0] + 0.5)
     rows.append([scene_img, to_rgb(lp), viz.mask_to_rgb(lp[..., 1]), to_rgb(lt), viz.mask_to_rgb(lt[..., 1])])
     names.append(f"{scenes[s].category} {'success' if labels[g] else 'failure'}")
-  img = viz.image_grid(rows, names, ["grasp", "local depth (pred.)", "local mask (pred.)",
+  first = "pre-grasp image" if cfg.pregrasp == "gripper" else "grasp (static scene)"
+  img = viz.image_grid(rows, names, [first, "local depth (pred.)", "local mask (pred.)",
                                      "local depth (true)", "local mask (true)"], scale=max(1, 144 // W))
   return viz.save_png(img, path)
 

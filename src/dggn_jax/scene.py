@@ -19,6 +19,7 @@ from dggn_jax.objects.asset import ObjectAsset
 
 TABLE_GROUP, COLLISION_GROUP, VISUAL_GROUP = 0, 1, 2
 TABLE_RGBA = (0.55, 0.55, 0.6, 1.0)
+LIGHT_DIR = (-0.3, 0.3, -1.0)  # direction the scene's one light ("sun") shines along, world frame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +72,6 @@ def scene_spec(asset: ObjectAsset, pose: ObjectPose, *, collision: bool = True, 
   spec.option.timestep = timestep
   spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.6, 0.6, 0.01],
                           friction=[0.8, 0.005, 0.0001], group=TABLE_GROUP, rgba=list(TABLE_RGBA))
-  spec.worldbody.add_light(name="sun", pos=[0.3, -0.3, 1.0], dir=[-0.3, 0.3, -1.0])
+  spec.worldbody.add_light(name="sun", pos=[0.3, -0.3, 1.0], dir=list(LIGHT_DIR))
   add_object(spec, asset, pose, collision=collision, visual=visual)
   return spec

@@ -9,8 +9,10 @@ from dggn_jax.geometry import VoxelGrid
 from dggn_jax.rig import DEFAULT_GRID, DEFAULT_GRIPPER_CAMERA, GripperCameraSpec
 
 
-# Fields added after checkpoints were first written: older ones imply their defaults.
-_ADDED_LATER = ("action_frame",)
+# Fields added after checkpoints were first written, with the value every config stored before
+# them had: ``to_dict`` leaves a field out at that value and ``from_dict`` fills it in, so older
+# checkpoints, caches and hashes still match. (pregrasp's default has changed since: "gripper".)
+_ADDED_LATER = {"action_frame": "world", "pregrasp": "scene"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +39,11 @@ class ModelConfig:
   # pose as labelled) or "camera" (the grasp pose in the frame of the view the image was taken
   # from, i.e. where the gripper is relative to what the image shows). Outcome network only.
   action_frame: str = "world"
+  # What the state encoder sees of the grasp: "gripper" (the paper's pre-grasp image: the open
+  # gripper drawn into the static scene's RGBD at its pose, ``dggn_jax.pregrasp``) or "scene" (the
+  # static scene alone, the grasp only as the action vector; the default before, see
+  # experiments/pregrasp.py for what it changes). The action vector is given in both.
+  pregrasp: str = "gripper"
   num_samples: int = 64  # projector samples per ray
   depth_mode: str = "blend"  # projector depth used in the shape loss ("hard", "blend", "expected")
   projector_impl: str = "xla"  # "pallas" on GPU
@@ -53,6 +60,8 @@ class ModelConfig:
       raise ValueError(f"depth_mode must be hard, blend or expected, got {self.depth_mode!r}")
     if self.action_frame not in ("world", "camera"):
       raise ValueError(f"action_frame must be world or camera, got {self.action_frame!r}")
+    if self.pregrasp not in ("scene", "gripper"):
+      raise ValueError(f"pregrasp must be scene or gripper, got {self.pregrasp!r}")
     if self.dtype not in ("float32", "bfloat16"):
       raise ValueError(f"dtype must be float32 or bfloat16, got {self.dtype!r}")
 
@@ -65,17 +74,18 @@ class ModelConfig:
     return GripperCameraSpec.from_dict(self.gripper_camera)
 
   def shape_part(self) -> "ModelConfig":
-    """This config with ``use_geometry`` and ``action_frame`` at their defaults: what keys a shape
-    network's checkpoint (its stage state also holds the outcome parameters, so the outcome
-    network's sizes stay in it; only the fields that change no parameter are dropped)."""
-    return dataclasses.replace(self, use_geometry=True, action_frame=ModelConfig.action_frame)
+    """This config with ``use_geometry`` on and the outcome network's input options
+    (``_ADDED_LATER``) at their earlier values: what keys a shape network's checkpoint (its stage
+    state also holds the outcome parameters, so the outcome network's sizes stay in it; only the
+    fields that change no parameter are dropped)."""
+    return dataclasses.replace(self, use_geometry=True, **_ADDED_LATER)
 
   def to_dict(self) -> dict:
-    """All fields, except those added after checkpoints were first written (``_ADDED_LATER``),
-    which are stored only when not at their default: so older checkpoints' configs still match."""
-    default = {f.name: f.default for f in dataclasses.fields(self)}
-    return {k: v for k, v in dataclasses.asdict(self).items() if not (k in _ADDED_LATER and v == default[k])}
+    """All fields, except those added after checkpoints were first written (``_ADDED_LATER``) while
+    they hold the value configs had before them: so older checkpoints' configs still match."""
+    return {k: v for k, v in dataclasses.asdict(self).items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
 
   @classmethod
   def from_dict(cls, d: dict) -> "ModelConfig":
-    return configs.from_dict(cls, d, "model config")
+    """A stored config (``to_dict``): a later field it lacks takes the value it had before it existed."""
+    return configs.from_dict(cls, {**_ADDED_LATER, **d}, "model config")

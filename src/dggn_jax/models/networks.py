@@ -9,11 +9,15 @@
 * ``use_geometry=False`` (the baseline) drops the shape network and the local projection; the
   state encoder and predictor are the same modules with the same sizes.
 
-Pre-grasp state: the paper's pre-grasp image shows the gripper at its pose. We feed the static
-scene's RGBD plus the action instead (the action enters the state encoder as a conditioning
-vector), which needs no render per grasp; the network sees the same information. The action is
-given in the world frame or (``ModelConfig.action_frame="camera"``) in the view's camera frame;
-``experiments/action_frame.py`` measures which trains better.
+Pre-grasp state: the paper's pre-grasp image shows the gripper at its pose. By default
+(``ModelConfig.pregrasp="gripper"``) the open gripper is drawn into the static scene's RGBD at its
+pose before the state encoder sees it (``dggn_jax.pregrasp``: exact and inside the jitted network,
+so nothing is rendered or stored per grasp; it needs the view's projection matrix); with
+``pregrasp="scene"`` the state encoder sees the static scene alone. Either way the action also
+enters the state encoder as a conditioning vector, and the shape network sees the static scene.
+``experiments/pregrasp.py`` measures the difference. The action vector is given in the world
+frame or (``ModelConfig.action_frame="camera"``) in the view's camera frame;
+``experiments/action_frame.py`` measures that.
 
 The functional boundary: ``graphdef, params = build(cfg, seed)`` once; then ``apply`` merges
 inside jitted functions, so training, CEM and checkpoints see plain pytrees.
@@ -25,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from dggn_jax import geometry, projector
+from dggn_jax import geometry, pregrasp, projector
 from dggn_jax.models.config import ModelConfig
 from dggn_jax.models.layers import ImageEncoder, ResBlock, _groups
 
@@ -129,6 +133,7 @@ class OutcomeNet(nnx.Module):
     dt = _dtype(cfg)
     self.use_geometry = cfg.use_geometry
     self.action_frame = cfg.action_frame
+    self.pregrasp = cfg.pregrasp
     self.state = ImageEncoder(4, cfg.image_size, cfg.state_widths, 16 + 12, cfg.state_dim, rngs=rngs,
                               dtype=dt)
     width = cfg.state_dim
@@ -140,8 +145,13 @@ class OutcomeNet(nnx.Module):
     self.fc2 = nnx.Linear(cfg.hidden_dim, cfg.hidden_dim, rngs=rngs)
     self.fc3 = nnx.Linear(cfg.hidden_dim, 1, rngs=rngs)
 
-  def __call__(self, rgbd, view, action, identity=None, local=None) -> jax.Array:
-    """rgbd (B, H, W, 4), view (B, 4, 4), action (B, 6) [, identity (B, D), local (B, 48, 48, 2)] -> (B,)."""
+  def __call__(self, rgbd, view, action, identity=None, local=None, projection=None) -> jax.Array:
+    """rgbd (B, H, W, 4), view (B, 4, 4), action (B, 6) [, identity (B, D), local (B, 48, 48, 2)]
+    [, projection (B, 4, 4), needed with ``pregrasp="gripper"``] -> logits (B,)."""
+    if self.pregrasp == "gripper":
+      if projection is None:
+        raise ValueError('pregrasp="gripper" draws the gripper into the image: pass the views\' projection matrices')
+      rgbd = jax.vmap(pregrasp.draw_gripper)(rgbd, view, projection, action)
     feats = action_features(action, view if self.action_frame == "camera" else None)
     cond = jnp.concatenate([view.reshape(-1, 16), feats], axis=-1)
     parts = [self.state(rgbd, cond).astype(jnp.float32)]
@@ -175,18 +185,20 @@ class DGGN(nnx.Module):
     d = (out.depth - spec.near) / (spec.far - spec.near) - 0.5
     return jnp.stack([d, out.mask], axis=-1)
 
-  def predict(self, rgbd, view, action, *, freeze_shape: bool = True) -> jax.Array:
-    """Success logits (B,) of actions (B, 6) in scenes seen as rgbd (B, H, W, 4) with view (B, 4, 4)."""
+  def predict(self, rgbd, view, action, projection=None, *, freeze_shape: bool = True) -> jax.Array:
+    """Success logits (B,) of actions (B, 6) in scenes seen as rgbd (B, H, W, 4) with view (B, 4, 4)
+    [and projection (B, 4, 4), which ``pregrasp="gripper"`` needs]."""
     if self.shape is None:
-      return self.outcome(rgbd, view, action)
+      return self.outcome(rgbd, view, action, projection=projection)
     identity = self.shape.encode(rgbd[:, None], view[:, None])
     occupancy = self.shape.decoder(identity)
     if freeze_shape:  # stage 2 of the paper: the shape network is fixed
       identity, occupancy = jax.lax.stop_gradient(identity), jax.lax.stop_gradient(occupancy)
-    return self.outcome(rgbd, view, action, identity, self.local_view(occupancy, action))
+    return self.outcome(rgbd, view, action, identity, self.local_view(occupancy, action), projection)
 
-  def predict_grouped(self, rgbd, view, actions) -> jax.Array:
-    """Logits (M, K) of K candidate actions (M, K, 6) per scene view rgbd (M, H, W, 4), view (M, 4, 4).
+  def predict_grouped(self, rgbd, view, actions, projection=None) -> jax.Array:
+    """Logits (M, K) of K candidate actions (M, K, 6) per scene view rgbd (M, H, W, 4), view (M, 4, 4)
+    [, projection (M, 4, 4)].
 
     The same numbers as ``predict`` on the rows repeated K times, but the shape network runs once
     per view rather than once per candidate (what a planner scoring many poses needs).
@@ -194,11 +206,12 @@ class DGGN(nnx.Module):
     m, k = actions.shape[:2]
     rep = lambda x: jnp.repeat(x, k, axis=0)
     flat = actions.reshape(m * k, 6)
+    proj = None if projection is None else rep(projection)
     if self.shape is None:
-      return self.outcome(rep(rgbd), rep(view), flat).reshape(m, k)
+      return self.outcome(rep(rgbd), rep(view), flat, projection=proj).reshape(m, k)
     identity = self.shape.encode(rgbd[:, None], view[:, None])
     occupancy = self.shape.decoder(identity)
-    logits = self.outcome(rep(rgbd), rep(view), flat, rep(identity), self.local_view(rep(occupancy), flat))
+    logits = self.outcome(rep(rgbd), rep(view), flat, rep(identity), self.local_view(rep(occupancy), flat), proj)
     return logits.reshape(m, k)
 
 

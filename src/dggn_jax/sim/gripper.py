@@ -34,6 +34,8 @@ GRIPPER_BODY, TARGET_BODY = "gripper", "gripper_target"
 FINGER_BODIES = ("finger_left", "finger_right")
 FINGER_GEOMS = ("finger_left_pad", "finger_right_pad")
 PALM_GEOM = "palm"
+PALM_RGBA = (0.25, 0.25, 0.3, 1.0)
+FINGER_RGBA = (0.7, 0.7, 0.75, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,6 +83,20 @@ class GripperSpec:
     return configs.from_dict(cls, d, "GripperSpec")
 
 
+def open_boxes(g: GripperSpec = GripperSpec()) -> list[tuple[str, tuple, tuple, tuple]]:
+  """The open gripper's boxes in the grasp frame: (geom name, centre (3,), half extents (3,), rgba).
+
+  Palm first, then the left and right finger pads at their open positions (joint position 0).
+  ``add_gripper`` builds its geoms from these, and ``dggn_jax.pregrasp`` draws them into images.
+  """
+  palm = tuple(0.5 * s for s in g.palm_size)
+  pad = (0.5 * g.finger_thickness, 0.5 * g.finger_width, 0.5 * g.finger_length)
+  x = 0.5 * g.max_opening + 0.5 * g.finger_thickness
+  return [(PALM_GEOM, (0.0, 0.0, -(0.5 * g.finger_length + palm[2])), palm, PALM_RGBA),
+          (FINGER_GEOMS[0], (-x, 0.0, 0.0), pad, FINGER_RGBA),
+          (FINGER_GEOMS[1], (x, 0.0, 0.0), pad, FINGER_RGBA)]
+
+
 def add_gripper(spec: mujoco.MjSpec, gripper: GripperSpec = GripperSpec(), *,
                 pos=(0.0, 0.0, 1.0), quat=(1.0, 0.0, 0.0, 0.0)) -> mujoco.MjsBody:
   """Add the welded free gripper and its mocap target to ``spec`` at pose (pos, quat); returns it.
@@ -94,19 +110,16 @@ def add_gripper(spec: mujoco.MjSpec, gripper: GripperSpec = GripperSpec(), *,
   del target
   hand = spec.worldbody.add_body(name=GRIPPER_BODY, pos=list(pos), quat=list(quat), gravcomp=1.0)
   hand.add_freejoint(name=f"{GRIPPER_BODY}_free")
-  px, py, pz = (0.5 * s for s in g.palm_size)
-  hand.add_geom(name=PALM_GEOM, type=mujoco.mjtGeom.mjGEOM_BOX, size=[px, py, pz],
-                pos=[0.0, 0.0, -(0.5 * g.finger_length + pz)], mass=g.palm_mass,
-                friction=[g.pad_friction, 0.005, 0.0001], rgba=[0.25, 0.25, 0.3, 1.0], **contact)
-  half = [0.5 * g.finger_thickness, 0.5 * g.finger_width, 0.5 * g.finger_length]
-  for side, (body_name, geom_name) in zip((-1.0, 1.0), zip(FINGER_BODIES, FINGER_GEOMS)):
-    x = side * (0.5 * g.max_opening + 0.5 * g.finger_thickness)
-    finger = hand.add_body(name=body_name, pos=[x, 0.0, 0.0], gravcomp=1.0)
+  (_, palm_pos, palm_half, palm_rgba), *fingers = open_boxes(g)
+  hand.add_geom(name=PALM_GEOM, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(palm_half), pos=list(palm_pos),
+                mass=g.palm_mass, friction=[g.pad_friction, 0.005, 0.0001], rgba=list(palm_rgba), **contact)
+  for side, body_name, (geom_name, pos, half, rgba) in zip((-1.0, 1.0), FINGER_BODIES, fingers):
+    finger = hand.add_body(name=body_name, pos=list(pos), gravcomp=1.0)
     finger.add_joint(name=body_name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-side, 0.0, 0.0],
                      range=[0.0, g.finger_travel], limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                      damping=g.finger_damping, armature=0.01)
-    finger.add_geom(name=geom_name, type=mujoco.mjtGeom.mjGEOM_BOX, size=half, mass=g.finger_mass,
-                    friction=[g.pad_friction, 0.005, 0.0001], rgba=[0.7, 0.7, 0.75, 1.0], **contact)
+    finger.add_geom(name=geom_name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), mass=g.finger_mass,
+                    friction=[g.pad_friction, 0.005, 0.0001], rgba=list(rgba), **contact)
     act = spec.add_actuator(name=body_name, target=body_name, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                             forcerange=[-g.finger_force, g.finger_force],
                             forcelimited=mujoco.mjtLimited.mjLIMITED_TRUE,

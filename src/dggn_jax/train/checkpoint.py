@@ -17,9 +17,12 @@ from dggn_jax.io import atomic_write_json, read_json
 
 
 def config_diff(a: dict, b: dict) -> list[str]:
-  """One line "key: a (checkpoint) vs b (now)" per key whose values differ between two config dicts."""
+  """One line "key: a (checkpoint) vs b (now)" per key whose values differ between two config dicts
+  (a key one of them lacks shows as absent)."""
+  show = lambda d, k: repr(d[k]) if k in d else "absent"  # noqa: E731
   keys = sorted(set(a) | set(b))
-  return [f"{k}: {a.get(k)!r} (checkpoint) vs {b.get(k)!r} (now)" for k in keys if a.get(k) != b.get(k)]
+  return [f"{k}: {show(a, k)} (checkpoint) vs {show(b, k)} (now)" for k in keys
+          if k not in a or k not in b or a[k] != b[k]]
 
 
 class Checkpointer:
@@ -35,10 +38,16 @@ class Checkpointer:
         diffs = []
         for part in sorted(set(stored) | set(self.config)):
           a, b = stored.get(part, {}), self.config.get(part, {})
+          if part == "model" and isinstance(a, dict) and isinstance(b, dict):
+            # a model field a config leaves out holds the value configs had before it existed
+            from dggn_jax.models.config import _ADDED_LATER
+            a, b = {**_ADDED_LATER, **a}, {**_ADDED_LATER, **b}
           diffs += [f"{part}.{d}" for d in config_diff(a, b)] if isinstance(a, dict) and isinstance(b, dict) \
               else ([f"{part}: differs"] if a != b else [])
         raise ValueError(f"the checkpoint in {self.directory} was made with another config "
-                         f"({'; '.join(diffs[:6])}). Use another workdir, or delete it to start over.")
+                         f"({'; '.join(diffs[:6])}). To continue it, set those fields to the checkpoint's "
+                         f"values (recipe [model] or --set model.FIELD=VALUE); else use another workdir, "
+                         f"or delete it to start over.")
     self.manager = ocp.CheckpointManager(
         self.directory,
         options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,

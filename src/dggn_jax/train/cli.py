@@ -42,7 +42,8 @@ def load_params(directory: Path, model_cfg: ModelConfig):
     diff = config_diff(dataclasses.asdict(a), dataclasses.asdict(b))
     raise ValueError(f"the network in {directory} was trained with another model config "
                      f"({'; '.join(diff[:4])}); use the same model settings as its stage "
-                     f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl, recipe [model]), or retrain it")
+                     f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl/--pregrasp, recipe [model]), "
+                     f"or retrain it")
   graphdef, params = build(trained)
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
   tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
@@ -63,7 +64,7 @@ def main(args) -> int:
   cfg = TrainConfig(stage=args.stage, freeze_shape=not args.joint, **overrides)
   model_cfg = ModelConfig(use_geometry=args.model == "dggn", image_size=args.image_size,
                           projector_impl=args.projector_impl, dtype=args.dtype,
-                          depth_mode=args.depth_mode)
+                          depth_mode=args.depth_mode, pregrasp=args.pregrasp)
   if args.stage == "shape" and args.model != "dggn":
     raise ValueError("only DGGN has a shape network: use --model dggn with --stage shape")
   data = load_stage_data(args.workdir, grasps=args.stage == "outcome")
@@ -104,5 +105,8 @@ def register(subparsers) -> None:
   p.add_argument("--projector-impl", choices=("xla", "pallas"), default="xla")
   p.add_argument("--depth-mode", choices=("hard", "blend", "expected"), default="blend")
   p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
+  p.add_argument("--pregrasp", choices=("gripper", "scene"), default=ModelConfig.pregrasp,
+                 help="outcome stage: the state encoder sees the gripper drawn into the scene at the "
+                      "grasp pose (the paper's pre-grasp image, default) or the static scene alone")
   p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
   p.set_defaults(func=main)

@@ -116,8 +116,8 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
   replicated = NamedSharding(mesh, P())
   state = jax.device_put(steps.init_state(params, tx), replicated)
-  # A shape-stage checkpoint is keyed without use_geometry/action_frame (they change no parameter):
-  # a camera-frame run resumes and uses a shape network trained for the world frame.
+  # A shape-stage checkpoint is keyed without use_geometry and the outcome network's input options
+  # (they change no parameter): a camera-frame or gripper-drawn run uses the same shape network.
   keyed = model_cfg.shape_part() if cfg.stage == "shape" else model_cfg
   ckpt = Checkpointer(workdir / "checkpoints", {"model": keyed.to_dict(), "train": _identity(cfg)})
   if resume and ckpt.latest_step() is not None:

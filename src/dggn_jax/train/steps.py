@@ -105,7 +105,8 @@ def sample_outcome_batch(key, data: SceneViews, grasps: Grasps, views: jax.Array
   s = grasps.scene[g]
   v = views[jax.random.randint(kv, (batch,), 0, views.shape[0])]
   return {"rgbd": preprocess_rgbd(data.rgb[s, v], data.depth[s, v], data.near, data.far),
-          "view": data.view[s, v], "action": grasps.action[g], "label": grasps.label[g]}
+          "view": data.view[s, v], "projection": data.projection[s, v], "action": grasps.action[g],
+          "label": grasps.label[g]}
 
 
 def shape_loss(graphdef, params, batch, model_cfg: ModelConfig, cfg: TrainConfig):
@@ -131,7 +132,7 @@ def shape_loss(graphdef, params, batch, model_cfg: ModelConfig, cfg: TrainConfig
 def outcome_loss(graphdef, params, batch, model_cfg: ModelConfig, cfg: TrainConfig):
   """Binary cross-entropy of the success logit; also accuracy."""
   logits = apply(graphdef, params, "predict", batch["rgbd"], batch["view"], batch["action"],
-                 freeze_shape=cfg.freeze_shape)
+                 batch.get("projection"), freeze_shape=cfg.freeze_shape)
   loss = jnp.mean(optax.sigmoid_binary_cross_entropy(logits, batch["label"]))
   acc = jnp.mean((logits > 0) == (batch["label"] > 0.5))
   return loss, {"accuracy": acc}
