@@ -41,7 +41,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
   os.kill(proc.pid, signal.SIGKILL)
   proc.wait()
   from dggn_jax.train.loop import _identity
-  ckpt = Checkpointer(killed / "checkpoints", {"model": train_worker.TINY.to_dict(),
+  ckpt = Checkpointer(killed / "checkpoints", {"model": train_worker.TINY.shape_part().to_dict(),
                                                "train": _identity(train_worker.config(8))})
   assert 4 <= ckpt.latest_step() < 8
   ckpt.close()
