@@ -101,14 +101,15 @@ def _widths(size: int, default: tuple[int, ...]) -> tuple[int, ...]:
   return tuple(default[:n]) if n <= len(default) else tuple(default) + (default[-1],) * (n - len(default))
 
 
-def model_config(stage: str, size: int, dtype: str, impl: str, pregrasp: str = "gripper"):
+def model_config(stage: str, size: int, dtype: str, impl: str, pregrasp: str | None = None):
+  """The benchmark's model at image size ``size``; ``pregrasp`` defaults to the model's default."""
   from dggn_jax.models import ModelConfig
   base = ModelConfig()
   return ModelConfig(use_geometry=stage != "baseline", image_size=size,
                      shape_widths=_widths(size, base.shape_widths),
                      state_widths=_widths(size, base.state_widths), dtype=dtype,
                      projector_impl=impl if stage != "baseline" else "xla",
-                     pregrasp=pregrasp if stage != "shape" else "scene")
+                     pregrasp=pregrasp or base.pregrasp)  # the shape stage does not use it
 
 
 def train_config(stage: str, batch: int):

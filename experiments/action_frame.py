@@ -18,11 +18,11 @@ and with camera-frame actions, the differences, and the binomial standard error 
 
 from __future__ import annotations
 
-import math
 import platform
 from pathlib import Path
 
-from joint_finetune import accuracy, copy_parts, eval_grasps, finished_workdir, rerun, trained_inputs, write_result
+from joint_finetune import (compare_accuracy, copy_parts, eval_grasps, finished_workdir, model_setting, rerun,
+                            se_points, trained_model, write_result)
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so a camera-frame run can use it as it is).
@@ -32,24 +32,19 @@ _SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe
 
 def main(argv=None) -> int:
   args, world = finished_workdir(argv, __doc__)
-  pinned = trained_inputs(world)
-  if 'model.action_frame="world"' not in pinned:
+  trained = trained_model(world)
+  if trained.action_frame != "world":
     raise SystemExit(f"{world} was trained with camera-frame actions already; give a world-frame workdir")
   camera = world.with_name(world.name + "_camera")  # an existing one resumes
   copy_parts(world, camera, _SHARED)
-  pregrasp = [x for x in pinned if x.startswith("model.pregrasp")]  # the same image input as there
-  wall = rerun(args.recipe, camera, ["train_dggn", "train_baseline", "evaluate"], 'model.action_frame="camera"',
-               *pregrasp)
+  wall = rerun(args.recipe, camera, ["train_dggn", "train_baseline", "evaluate"], model_setting("action_frame", "camera"),
+               model_setting("pregrasp", trained.pregrasp))  # the same image input as there
   n = eval_grasps(world)
-  acc = {f"{m}_{frame}": accuracy(w, m) for m in ("dggn", "baseline") for frame, w in
-         (("world", world), ("camera", camera))}
+  acc, diff = compare_accuracy({"world": world, "camera": camera})
   result = {
       "experiment": "world- vs camera-frame action features in both outcome networks",
       "recipe": args.recipe, "world_workdir": str(world), "camera_workdir": str(camera),
-      "eval_grasps": n, "se_points_at_50pct": round(100 * math.sqrt(0.25 / max(n, 1)), 2),
-      "accuracy": acc,
-      "camera_minus_world": {m: {e: round(acc[f"{m}_camera"][e] - acc[f"{m}_world"][e], 2)
-                                 for e in acc[f"{m}_world"]} for m in ("dggn", "baseline")},
+      "eval_grasps": n, "se_points_at_50pct": se_points(n), "accuracy": acc, "camera_minus_world": diff,
       "wall_s": round(wall, 1), "python": platform.python_version(),
   }
   write_result(result, Path(args.out or f"experiments/results/action_frame_{args.recipe}.json"))

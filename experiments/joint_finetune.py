@@ -35,18 +35,37 @@ def accuracy(workdir: Path, model: str = "dggn") -> dict:
   return {elev: cells["all"] for elev, cells in ev["outcome"][model].items()}
 
 
-def trained_inputs(workdir: Path, model: str = "dggn") -> list[str]:
-  """``--set`` settings that pin the outcome networks' input options (``model.pregrasp``,
-  ``model.action_frame``) to what ``model``'s outcome network in ``workdir`` was trained with (its
-  checkpoint's config; ``recipe.json`` follows whichever recipe ran there last), so that a rerun
-  changes only what an experiment means to change."""
+def trained_model(workdir: Path, model: str = "dggn"):
+  """The ModelConfig ``model``'s outcome network in ``workdir`` was trained with (its checkpoint's
+  config; ``recipe.json`` follows whichever recipe ran there last). Experiments pin its input
+  options (``model.pregrasp``, ``model.action_frame``) in their reruns through ``model_setting``,
+  so that a rerun changes only what the experiment means to change."""
   from dggn_jax.models import ModelConfig
   from dggn_jax.train.checkpoint import load_config
   path = workdir / "train" / f"{model}-outcome" / "checkpoints"
   if not (path / "config.json").exists():
     raise SystemExit(f"{workdir} has no trained {model} outcome network ({path}); run the pipeline first")
-  cfg = ModelConfig.from_dict(load_config(path)["model"])
-  return [f'model.pregrasp="{cfg.pregrasp}"', f'model.action_frame="{cfg.action_frame}"']
+  return ModelConfig.from_dict(load_config(path)["model"])
+
+
+def model_setting(field: str, value: str) -> str:
+  """The ``--set`` of a string field of the recipe's [model] section."""
+  return f'model.{field}="{value}"'
+
+
+def compare_accuracy(workdirs: dict, models=("dggn", "baseline")) -> tuple[dict, dict]:
+  """For two workdirs {name: path} (reference first): accuracy per elevation of each model in each,
+  keyed "<model>_<name>", and per model the second's minus the reference's, in points."""
+  (ref, _), (new, _) = workdirs.items()
+  acc = {f"{m}_{name}": accuracy(w, m) for m in models for name, w in workdirs.items()}
+  diff = {m: {e: round(acc[f"{m}_{new}"][e] - acc[f"{m}_{ref}"][e], 2) for e in acc[f"{m}_{ref}"]}
+          for m in models}
+  return acc, diff
+
+
+def se_points(n: int, p: float = 0.5) -> float:
+  """Binomial standard error (points) of an accuracy near ``p`` over ``n`` grasps."""
+  return round(100 * math.sqrt(p * (1 - p) / max(n, 1)), 2)
 
 
 def copy_parts(src: Path, dest: Path, names) -> None:
@@ -115,14 +134,15 @@ def main(argv=None) -> int:
     raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
   joint = frozen.with_name(frozen.name + "_joint")  # an existing one resumes
   copy_parts(frozen, joint, _SHARED)
+  trained = trained_model(frozen)
   wall = rerun(args.recipe, joint, ["train_dggn", "evaluate"], "outcome.freeze_shape=false",
-               *trained_inputs(frozen))
+               model_setting("pregrasp", trained.pregrasp), model_setting("action_frame", trained.action_frame))
   a_frozen, a_joint = accuracy(frozen), accuracy(joint)
   n = eval_grasps(frozen)
   result = {
       "experiment": "joint fine-tuning of the shape network in DGGN's outcome stage",
       "recipe": args.recipe, "frozen_workdir": str(frozen), "joint_workdir": str(joint),
-      "eval_grasps": n, "se_points_at_75pct": round(100 * math.sqrt(0.75 * 0.25 / max(n, 1)), 2),
+      "eval_grasps": n, "se_points_at_75pct": se_points(n, 0.75),
       "accuracy_frozen": a_frozen, "accuracy_joint": a_joint,
       "joint_minus_frozen": {e: round(a_joint[e] - a_frozen[e], 2) for e in a_frozen},
       "train_dggn_s_per_call": {"frozen": _train_seconds(frozen), "joint": _train_seconds(joint)},

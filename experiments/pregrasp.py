@@ -23,11 +23,11 @@ drawing the gripper is measured by ``benchmarks/bench_train.py --pregrasp grippe
 from __future__ import annotations
 
 import json
-import math
 import platform
 from pathlib import Path
 
-from joint_finetune import accuracy, copy_parts, eval_grasps, finished_workdir, rerun, trained_inputs, write_result
+from joint_finetune import (accuracy, compare_accuracy, copy_parts, eval_grasps, finished_workdir, model_setting,
+                            rerun, se_points, trained_model, write_result)
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so the gripper run uses it as it is).
@@ -48,13 +48,13 @@ def _stage_seconds(workdir: Path, models=_MODELS) -> dict:
   return out
 
 
-def _baseline_seed(args, scene: Path, gripper: Path, seed: int, frame: list[str]) -> dict:
+def _baseline_seed(args, scene: Path, gripper: Path, seed: int, frame: str) -> dict:
   """The baseline retrained with training seed ``seed`` on each input: accuracy per elevation."""
   out = {}
   for kind, src in (("scene", scene), ("gripper", gripper)):
     w = src.with_name(f"{src.name}_baseline_seed{seed}")
     copy_parts(src, w, _SHARED + ("train/dggn-outcome",))  # DGGN as it is: only the baseline trains
-    rerun(args.recipe, w, ["train_baseline", "evaluate"], f'model.pregrasp="{kind}"', f"baseline.seed={seed}", *frame)
+    rerun(args.recipe, w, ["train_baseline", "evaluate"], model_setting("pregrasp", kind), f"baseline.seed={seed}", frame)
     out[kind] = accuracy(w, "baseline")
   return out
 
@@ -62,24 +62,21 @@ def _baseline_seed(args, scene: Path, gripper: Path, seed: int, frame: list[str]
 def main(argv=None) -> int:
   args, given_dir = finished_workdir(argv, __doc__, lambda ap: ap.add_argument(
       "--baseline-seeds", type=int, nargs="*", default=[], help="more training seeds for the baseline"))
-  pinned = trained_inputs(given_dir)  # what its outcome networks were trained with
-  given = "gripper" if 'model.pregrasp="gripper"' in pinned else "scene"
-  frame = [x for x in pinned if x.startswith("model.action_frame")]  # kept as it was
+  trained = trained_model(given_dir)  # what its outcome networks were trained with
+  given = trained.pregrasp
+  frame = model_setting("action_frame", trained.action_frame)  # kept as it was
   other = "scene" if given == "gripper" else "gripper"
   other_dir = given_dir.with_name(f"{given_dir.name}_{other}")  # an existing one resumes
   copy_parts(given_dir, other_dir, _SHARED)
-  wall = rerun(args.recipe, other_dir, ["train_dggn", "train_baseline", "evaluate"], f'model.pregrasp="{other}"',
-               *frame)
+  wall = rerun(args.recipe, other_dir, ["train_dggn", "train_baseline", "evaluate"], model_setting("pregrasp", other),
+               frame)
   scene, gripper = (given_dir, other_dir) if given == "scene" else (other_dir, given_dir)
   n = eval_grasps(scene)
-  acc = {f"{m}_{kind}": accuracy(w, m) for m in _MODELS for kind, w in (("scene", scene), ("gripper", gripper))}
+  acc, diff = compare_accuracy({"scene": scene, "gripper": gripper}, _MODELS)
   result = {
       "experiment": "static scene + action vs the pre-grasp image (gripper drawn in) in both outcome networks",
       "recipe": args.recipe, "scene_workdir": str(scene), "gripper_workdir": str(gripper),
-      "eval_grasps": n, "se_points_at_50pct": round(100 * math.sqrt(0.25 / max(n, 1)), 2),
-      "accuracy": acc,
-      "gripper_minus_scene": {m: {e: round(acc[f"{m}_gripper"][e] - acc[f"{m}_scene"][e], 2)
-                                  for e in acc[f"{m}_scene"]} for m in _MODELS},
+      "eval_grasps": n, "se_points_at_50pct": se_points(n), "accuracy": acc, "gripper_minus_scene": diff,
       "baseline_other_seeds": {str(sd): _baseline_seed(args, scene, gripper, sd, frame) for sd in args.baseline_seeds},
       "train_s": {"scene": _stage_seconds(scene), "gripper": _stage_seconds(gripper)},
       "wall_s_this_call": round(wall, 1), "python": platform.python_version(),
