@@ -1,6 +1,8 @@
-# The run whose report is in this folder: the paper-scale recipe's data on a 2-core CPU (the session-9
-# fallback while no GPU machine started), with the image size, network widths, evaluation views,
-# planning and training time cut as the report's "Changed from the recipe file" table lists.
+# The run whose report is in this folder (session 13, while no GPU machine started): the paper-scale
+# recipe's data on a 2-core CPU, with the image size, network widths, evaluation views, planning and
+# training time cut as the report's "Changed from the recipe file" table lists; the default model
+# (the gripper drawn into the pre-grasp image). ../vr101_cpu_static_scene is the session-9 run of the
+# same command with the static scene as input.
 cd "$(dirname "$0")/../../.."  # the repository root
 dggn reproduce --recipe data_gen/vr_grasping_101.toml --workdir runs/vr101_cpu --no-progress \
   --set render.image_size=64 --set model.image_size=64 --set model.identity_dim=128 \
