@@ -160,3 +160,22 @@ def _toml(d: dict) -> str:
     lines.append(f"[{section}]")
     lines += [f"{k} = {val(v)}" for k, v in body.items()]
   return "\n".join(lines) + "\n"
+
+
+def test_report_says_why_a_category_is_not_in_the_tables():
+  from dggn_jax.report import absent_categories_markdown
+
+  def meta(cat, seeds, drawn):
+    return {"object": {"category": cat}, "job": {"per_seed": 100},
+            "counts": {"seeds_found": seeds, "drawn": drawn, "grasps": 0}}
+
+  metas = [meta("plate", 0, 0), meta("plate", 0, 0), meta("cup", 3, 600), meta("teapot", 2, 1200),
+           meta("teapot", 1, 400)]
+  lines = absent_categories_markdown(metas, {"cup": 300, "plate": 0, "teapot": 0})
+  text = " ".join(lines)
+  assert "cup" not in text  # it has balanced grasps: in the tables
+  assert "**plate**: the antipodal sampler found no seed grasp on its 2 test scenes" in text
+  assert ("**teapot**: none of its 3 seed grasps on 2 test scenes got a balanced set of 50 successes and "
+          "50 failures (1,600 perturbed grasps simulated)") in text
+  assert text.index("plate") < text.index("teapot")  # the paper's category order
+  assert absent_categories_markdown(metas[2:3], {"cup": 300}) == []

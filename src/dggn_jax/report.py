@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dggn_jax import geometry, pregrasp, projector, viz
+from dggn_jax.data.shards import iter_shards
 from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
@@ -335,6 +336,9 @@ def write_report(pipe) -> Path:
            f"success rate {100 * evaluation['eval_success_rate']:.1f} %), each classified from "
            f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Binomial standard error of an 'all' "
            f"cell at 75 %: about {100 * np.sqrt(0.75 * 0.25 / max(n, 1)):.1f} points.", ""]
+    if (W / "labels_eval").is_dir():
+      md += absent_categories_markdown((m for _, _, m in iter_shards(W / "labels_eval")),
+                                       evaluation["eval_grasps"])
     if seen:
       md += [outcome_markdown(out_t, seen, "Table I: accuracy (%) from seen elevations"), ""]
     if novel:
@@ -378,6 +382,35 @@ def write_report(pipe) -> Path:
   with atomic_open(path, "w") as fh:
     fh.write("\n".join(md) + "\n")
   return path
+
+
+def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
+  """Why test-split categories have no balanced evaluation grasps (and so no column in Tables
+  I-III), from the evaluation shards' metadata ``metas``: no seed grasp found, or every seed
+  given up before it had its balanced set (at the draw limit, or once it could not reach it)."""
+  stats: dict[str, dict] = {}
+  for meta in metas:
+    cat = meta["object"]["category"]
+    if eval_grasps.get(cat, 0):
+      continue
+    s = stats.setdefault(cat, {"scenes": 0, "seeds": 0, "drawn": 0, "per_seed": meta["job"]["per_seed"]})
+    s["scenes"] += 1
+    s["seeds"] += int(meta["counts"]["seeds_found"])
+    s["drawn"] += int(meta["counts"]["drawn"])
+  if not stats:
+    return []
+  parts = []
+  for cat in sorted(stats, key=lambda c: (CATEGORIES.index(c) if c in CATEGORIES else len(CATEGORIES), c)):
+    s = stats[cat]
+    scenes = f"{s['scenes']} test scene{'s' if s['scenes'] != 1 else ''}"
+    if s["seeds"] == 0:
+      parts.append(f"**{cat}**: the antipodal sampler found no seed grasp on its {scenes}")
+    else:
+      half = s["per_seed"] // 2
+      parts.append(f"**{cat}**: none of its {s['seeds']} seed grasps on {scenes} got a balanced set of "
+                   f"{half} successes and {half} failures ({s['drawn']:,} perturbed grasps simulated)")
+  return ["Not in the tables (no balanced evaluation grasps, so no accuracy and no planning searches): "
+          + "; ".join(parts) + ".", ""]
 
 
 def _data_section(W: Path, stages: dict) -> list[str]:
