@@ -400,7 +400,7 @@ def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
   if not stats:
     return []
   parts = []
-  for cat in sorted(stats, key=lambda c: (CATEGORIES.index(c) if c in CATEGORIES else len(CATEGORIES), c)):
+  for cat in (c for c in CATEGORIES if c in stats):  # object sets hold only these categories
     s = stats[cat]
     scenes = f"{s['scenes']} test scene{'s' if s['scenes'] != 1 else ''}"
     if s["seeds"] == 0:
