@@ -7,8 +7,12 @@
    that the sampler or the hand? Here grasps are placed where a person would pinch a plate on a
    table: approach straight down, closing axis radial across the rim, pads centred on the rim at
    8 angles, fingertips 3, 6, 10 or 15 mm above the table, 0 or 4 mm further in. Each is run at the
-   reference settings with the gripper as built, and again with the pads given torsional and
-   rolling friction (``condim`` 6, 0.05), in case the plate pivots out of point contacts.
+   reference settings with the gripper as built, again with the pads given torsional and
+   rolling friction (``condim`` 6, 0.05), in case the plate pivots out of point contacts, and again
+   with a 10x stiffer finger servo: it pushes ``finger_kp`` x the travel left, so on a 4-6 mm rim
+   (each finger 2-3 mm short of closed) it presses with 4-6 N of its 40 N limit; stiff, all 40 N.
+   For the grasps that keep both pads on the plate after the lift it records how far the plate's
+   frame rose (success needs ``min_object_rise``, 10 cm, of the hand's 15 cm) and how far it tilted.
 2. **Verified seeds.** Sugar-bowl and teapot seeds succeed unperturbed only 20-50 % of the time
    (bottles, cups, mugs: about 100 %). Would keeping only the seeds that succeed in simulation,
    as a human demonstration does, raise the success rate of their appendix perturbations
@@ -16,7 +20,7 @@
    succeeding and 8 failing seeds.
 
 Objects: ``generate_object(category, i, name=f"{category}_{i}")`` for i < --objects, each in a scene from
-``sample_scene`` with ``default_rng(i)``. About 11 minutes on a 2-core CPU (mujoco 4.1.0).
+``sample_scene`` with ``default_rng(i)``. About 4 minutes on a 2-core CPU (mujoco 4.1.0).
 """
 
 from __future__ import annotations
@@ -33,13 +37,14 @@ from dggn_jax.io import atomic_write_json
 from dggn_jax.objects.generators import generate_object
 from dggn_jax.scenes import sample_scene
 from dggn_jax.sim.model import build_trial_model
-from dggn_jax.sim.reference import reference_trials
+from dggn_jax.sim.reference import reference_trial, reference_trials
 from dggn_jax.sim.seeds import antipodal_seeds, grasp_rotation, mat_to_euler, perturb
 from dggn_jax.sim.settings import REFERENCE_SETTINGS
 
 TIP_HEIGHTS = (0.003, 0.006, 0.010, 0.015)  # m, fingertips above the table
 INSETS = (0.0, 0.004)  # m, grasp centre further in from the rim's middle
 ANGLES = 8
+STIFF = 10.0  # finger servo gain factor of the third plate variant
 
 
 def scene_model(category: str, i: int):
@@ -70,6 +75,16 @@ def rim_grasps(asset, tm) -> tuple[np.ndarray, np.ndarray]:
   return np.array(out), np.array(tips)
 
 
+def final_tilt_deg(tm, action) -> float:
+  """The object's tilt (deg, its z axis against world z) at the end of one reference trial."""
+  data = mujoco.MjData(tm.mj_model)
+  reference_trial(tm, action, data)
+  quat = data.qpos[tm.object_qposadr + 3:tm.object_qposadr + 7]
+  mat = np.zeros(9)
+  mujoco.mju_quat2Mat(mat, quat)
+  return float(np.degrees(np.arccos(np.clip(mat[8], -1.0, 1.0))))
+
+
 def plate_rims(n_objects: int) -> list[dict]:
   rows = []
   for i in range(n_objects):
@@ -84,13 +99,25 @@ def plate_rims(n_objects: int) -> list[dict]:
       model.geom_friction[g, 1:] = 0.05
     soft = reference_trials(tm, acts)
     model.geom_condim[:], model.geom_friction[:] = saved
+    kp = model.actuator_gainprm[:, 0].copy()
+    model.actuator_gainprm[:, 0], model.actuator_biasprm[:, 1] = STIFF * kp, -STIFF * kp
+    stiff = reference_trials(tm, acts)
+    model.actuator_gainprm[:, 0], model.actuator_biasprm[:, 1] = kp, -kp
+    held_rise = built["object_rise"][built["held"]]
+    held_tilt = [final_tilt_deg(tm, a) for a in acts[built["held"]]]
     rows.append({
         "object": asset.name, "grasps": len(acts), "collision_free": int(free.sum()),
         "collision_free_by_tip_mm": {f"{1e3 * t:.0f}": int(free[tips == t].sum())
                                      for t in TIP_HEIGHTS},
         "pads_on_object_after_lift": int(built["held"].sum()), "success": int(built["success"].sum()),
         "max_object_rise_m": round(float(np.max(built["object_rise"])), 4),
-        "success_condim6": int(soft["success"].sum()), "held_condim6": int(soft["held"].sum())})
+        "held_object_rise_m": {"median": round(float(np.median(held_rise)), 4) if len(held_rise) else None,
+                               "max": round(float(np.max(held_rise)), 4) if len(held_rise) else None},
+        "held_tilt_deg": {"median": round(float(np.median(held_tilt)), 1) if held_tilt else None,
+                          "max": round(float(np.max(held_tilt)), 1) if held_tilt else None},
+        "success_condim6": int(soft["success"].sum()), "held_condim6": int(soft["held"].sum()),
+        "success_stiff_servo": int(stiff["success"].sum()), "held_stiff_servo": int(stiff["held"].sum()),
+        "max_object_rise_stiff_servo_m": round(float(np.max(stiff["object_rise"])), 4)})
     print(f"plate {asset.name}: {rows[-1]}", flush=True)
   return rows
 
