@@ -47,11 +47,17 @@ ANGLES = 8
 STIFF = 10.0  # finger servo gain factor of the third plate variant
 
 
-def scene_model(category: str, i: int):
+def scene_model(category: str, i: int, settings=REFERENCE_SETTINGS):
   asset = generate_object(category, i, name=f"{category}_{i}")
   rng = np.random.default_rng(i)
   pose, _ = sample_scene(asset, rng)
-  return asset, build_trial_model(asset, pose, settings=REFERENCE_SETTINGS), rng
+  return asset, build_trial_model(asset, pose, settings=settings), rng
+
+
+def summary(values, digits: int, stats=("median", "max")) -> dict | None:
+  """{stat: value rounded to ``digits``} of ``values``, None when there are none."""
+  fns = {"min": np.min, "median": np.median, "max": np.max}
+  return {k: round(float(fns[k](values)), digits) for k in stats} if len(values) else None
 
 
 def rim_grasps(asset, tm) -> tuple[np.ndarray, np.ndarray]:
@@ -111,10 +117,7 @@ def plate_rims(n_objects: int) -> list[dict]:
                                      for t in TIP_HEIGHTS},
         "pads_on_object_after_lift": int(built["held"].sum()), "success": int(built["success"].sum()),
         "max_object_rise_m": round(float(np.max(built["object_rise"])), 4),
-        "held_object_rise_m": {"median": round(float(np.median(held_rise)), 4) if len(held_rise) else None,
-                               "max": round(float(np.max(held_rise)), 4) if len(held_rise) else None},
-        "held_tilt_deg": {"median": round(float(np.median(held_tilt)), 1) if held_tilt else None,
-                          "max": round(float(np.max(held_tilt)), 1) if held_tilt else None},
+        "held_object_rise_m": summary(held_rise, 4), "held_tilt_deg": summary(held_tilt, 1),
         "success_condim6": int(soft["success"].sum()), "held_condim6": int(soft["held"].sum()),
         "success_stiff_servo": int(stiff["success"].sum()), "held_stiff_servo": int(stiff["held"].sum()),
         "max_object_rise_stiff_servo_m": round(float(np.max(stiff["object_rise"])), 4)})

@@ -11,8 +11,8 @@ their appendix perturbations, 5 cm / 20 deg) that are held at the end but fail o
 and how far those rose, at the labeller's settings (``LABEL_SETTINGS``; early exit only skips
 trials that cannot be held). Plates give no seeds (see ``experiments/hard_categories.py``).
 
-Objects: ``generate_object(category, i)`` for i < --objects, each in a scene from ``sample_scene``
-with ``default_rng(i)``; 10 seeds and 30 perturbations of each per object.
+Objects and scenes: ``hard_categories.scene_model`` (``generate_object(category, i)``, ``sample_scene``
+with ``default_rng(i)``) for i < --objects; 10 seeds and 30 perturbations of each per object.
 """
 
 from __future__ import annotations
@@ -25,12 +25,10 @@ import mujoco
 import numpy as np
 
 from dggn_jax.io import atomic_write_json
-from dggn_jax.objects.generators import generate_object
-from dggn_jax.scenes import sample_scene
-from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import run_reference
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.settings import LABEL_SETTINGS
+from hard_categories import scene_model, summary
 
 CATEGORIES = ("bottle", "bowl", "cup", "mug", "sugarbowl", "teapot")
 SEEDS, PER_SEED = 10, 30
@@ -40,10 +38,7 @@ def category_row(category: str, n_objects: int) -> dict:
   grasps = success = 0
   rises: list[float] = []
   for i in range(n_objects):
-    asset = generate_object(category, i)
-    rng = np.random.default_rng(i)
-    pose, _ = sample_scene(asset, rng)
-    tm = build_trial_model(asset, pose, settings=LABEL_SETTINGS)
+    asset, tm, rng = scene_model(category, i, LABEL_SETTINGS)
     seeds = antipodal_seeds(tm, asset, SEEDS, rng)
     if len(seeds) == 0:
       continue
@@ -53,12 +48,9 @@ def category_row(category: str, n_objects: int) -> dict:
     grasps += len(r["success"])
     success += int(r["success"].sum())
     rises += [float(v) for v in r["object_rise"][held_only]]
-  rises_a = np.array(rises)
   return {"category": category, "objects": n_objects, "grasps": grasps, "success": success,
-          "held_but_rise_short": len(rises),
-          "their_rise_m": ({"min": round(float(rises_a.min()), 4), "median": round(float(np.median(rises_a)), 4),
-                            "max": round(float(rises_a.max()), 4)} if len(rises) else None),
-          "success_if_held_and_rise_ge_5cm": success + int((rises_a >= 0.05).sum())}
+          "held_but_rise_short": len(rises), "their_rise_m": summary(rises, 4, ("min", "median", "max")),
+          "success_if_held_and_rise_ge_5cm": success + int((np.array(rises) >= 0.05).sum())}
 
 
 def main() -> int:
