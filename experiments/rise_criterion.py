@@ -1,5 +1,4 @@
-"""How many grasps the trial's rise test fails although the object is still held, and whether
-those objects were lifted at all (still touching the table at the end?): C MuJoCo.
+"""Held grasps that fail the trial's rise test, and whether those objects still touch the table.
 
     python experiments/rise_criterion.py [--objects 3] [--out experiments/results/rise_criterion.json]
 
