@@ -122,6 +122,11 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
       row = ev["outcome"][model][el]
       assert 0 <= row["all"] <= 100 and set(row) - {"all"} <= set(ev["eval_grasps"])
   assert 0 <= ev["shape"]["test"]["voxel_iou"] <= 1
+  # The experiments' entry to the shape scores is the evaluate stage's own.
+  again = pipeline.Pipeline(load_recipe(recipe), work, progress=False).shape_quality()
+  for split in ("test", "train"):
+    assert again[split]["voxel_iou"] == pytest.approx(ev["shape"][split]["voxel_iou"], abs=1e-6)
+    assert again[split]["views"] == ev["shape"][split]["views"]
   plan = json.loads((work / "results" / "planning.json").read_text())
   assert set(plan["tables"]) == {"random_directions", "cem"}
   assert plan["tables"]["cem"]["dggn"]["searches"] == plan["searches"] > 0

@@ -259,24 +259,33 @@ class Pipeline:
       outcome[model] = evaluate.outcome_table(graphdef, params, views, grasps, cats, angles,
                                               elevations=cfg.elevations, batch=cfg.batch,
                                               azimuths=cfg.azimuths)
-    graphdef, _ = build(self.model_config("dggn"))
-    shape_params = self.params("dggn", "shape")
-    view_ids = _spread_views(angles, cfg.shape_views)
-    shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
-                                            self.voxels([s.scene_id for s in scenes]), view_ids)}
-    data = self.stage_data()
-    from dggn_jax.scenes import load_scenes
-    tv = [s for s in load_scenes(self.workdir / "scenes.json") if s.split in ("train", "val")]
-    train_idx = np.asarray(data.train_scenes)
-    shape["train"] = evaluate.shape_quality(
-        graphdef, shape_params, self.recipe.model, _take_scenes(data.views, train_idx),
-        self.voxels([tv[i].scene_id for i in train_idx]), view_ids)
+    shape = self.shape_quality()
     counts = {c: int(np.sum(cats[np.asarray(grasps.scene)] == c)) for c in sorted(set(cats))}
     result = {"fingerprint": fp, "outcome": outcome, "shape": shape, "eval_grasps": counts,
               "eval_success_rate": float(np.mean(np.asarray(grasps.label)))}
     atomic_write_json(path, result)
     return {"dggn_all": _all(outcome["dggn"]), "baseline_all": _all(outcome["baseline"]),
             "test_iou": shape["test"]["voxel_iou"]}
+
+  def shape_quality(self) -> dict:
+    """Single-view shape quality of the trained shape network on the test and training scenes
+    (``evaluate.shape_quality`` from ``[evaluate] shape_views`` views spread over the rig)."""
+    from dggn_jax import evaluate
+    from dggn_jax.models import build
+    from dggn_jax.scenes import load_scenes
+    scenes, views, _ = self.test_data()
+    view_ids = _spread_views(self.view_angles(scenes[0].scene_id), self.recipe.evaluate.shape_views)
+    graphdef, _ = build(self.model_config("dggn"))
+    shape_params = self.params("dggn", "shape")
+    shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
+                                            self.voxels([s.scene_id for s in scenes]), view_ids)}
+    data = self.stage_data()
+    tv = [s for s in load_scenes(self.workdir / "scenes.json") if s.split in ("train", "val")]
+    train_idx = np.asarray(data.train_scenes)
+    shape["train"] = evaluate.shape_quality(
+        graphdef, shape_params, self.recipe.model, _take_scenes(data.views, train_idx),
+        self.voxels([tv[i].scene_id for i in train_idx]), view_ids)
+    return shape
 
   def stage_plan(self) -> dict:
     import jax
