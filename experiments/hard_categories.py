@@ -36,6 +36,7 @@ import numpy as np
 from dggn_jax.io import atomic_write_json
 from dggn_jax.objects.generators import generate_object
 from dggn_jax.scenes import sample_scene
+from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import reference_trial, reference_trials
 from dggn_jax.sim.seeds import antipodal_seeds, grasp_rotation, mat_to_euler, perturb
@@ -47,11 +48,11 @@ ANGLES = 8
 STIFF = 10.0  # finger servo gain factor of the third plate variant
 
 
-def scene_model(category: str, i: int, settings=REFERENCE_SETTINGS):
+def scene_model(category: str, i: int, settings=REFERENCE_SETTINGS, gripper: GripperSpec = GripperSpec()):
   asset = generate_object(category, i, name=f"{category}_{i}")
   rng = np.random.default_rng(i)
   pose, _ = sample_scene(asset, rng)
-  return asset, build_trial_model(asset, pose, settings=settings), rng
+  return asset, build_trial_model(asset, pose, gripper, settings), rng
 
 
 def summary(values, digits: int, stats=("median", "max")) -> dict | None:
