@@ -12,10 +12,11 @@ of each (5 cm / 20 deg), at the labeller's settings (``LABEL_SETTINGS``). Cups a
 3-5 cm) are the control. Reported per category and opening: seeds found, how many of them
 succeed unperturbed, grasps and successes.
 
-A second table runs the standard hand's own seeds with each wider hand (``seeds_of_8cm_hand``):
-how many of them still succeed tells whether a wider hand changes the grasp itself, not only the
-seeds it is offered. (It does: aimed at the same pose, the wider open fingers sweep over more of
-the object and may close on another part, see README.)
+For each wider hand the row also runs the standard hand's own unperturbed seeds with it
+(``standard_hand_seeds_succeeding``, against the standard row's ``seeds_succeeding``): that tells
+whether a wider hand changes the grasp itself, not only the seeds it is offered. (It does: aimed
+at the same pose, the wider open fingers sweep over more of the object and may close on another
+part, see README.) The standard hand always runs, whether or not --openings names it.
 
 Objects and scenes: ``hard_categories.scene_model`` for i < --objects (as ``rise_criterion``).
 About 1 minute on a 2-core CPU.
@@ -60,42 +61,35 @@ def category_row(category: str, gripper: GripperSpec, n_objects: int) -> dict:
           "success_pct": round(100 * success / max(grasps, 1), 2)}
 
 
-def same_seeds_row(category: str, gripper: GripperSpec, n_objects: int) -> dict:
-  """The standard hand's unperturbed seeds, run with the standard hand and with ``gripper``."""
-  standard = wide = n = 0
+def standard_seeds_succeeding(category: str, gripper: GripperSpec, n_objects: int) -> int:
+  """How many of the standard hand's unperturbed seeds succeed with ``gripper``."""
+  success = 0
   for i in range(n_objects):
     asset, tm, rng = scene_model(category, i, LABEL_SETTINGS)
     seeds = antipodal_seeds(tm, asset, SEEDS, rng)
-    if len(seeds) == 0:
-      continue
-    _, tm_wide, _ = scene_model(category, i, LABEL_SETTINGS, gripper)
-    standard += int(reference_trials(tm, seeds)["success"].sum())
-    wide += int(reference_trials(tm_wide, seeds)["success"].sum())
-    n += len(seeds)
-  return {"category": category, "max_opening_m": gripper.max_opening, "seeds": n,
-          "succeed_with_standard_hand": standard, "succeed_with_this_hand": wide}
+    if len(seeds):
+      _, tm_other, _ = scene_model(category, i, LABEL_SETTINGS, gripper)
+      success += int(reference_trials(tm_other, seeds)["success"].sum())
+  return success
 
 
 def main() -> int:
   ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   ap.add_argument("--objects", type=int, default=3, help="objects per category")
-  ap.add_argument("--openings", type=float, nargs="+", default=[0.08, 0.14], help="max_opening values (m)")
+  ap.add_argument("--openings", type=float, nargs="+", default=[0.08, 0.14], help="max_opening values (m); the standard hand (0.08) always runs")
   ap.add_argument("--out", default="experiments/results/hand_opening.json")
   args = ap.parse_args()
   t0 = time.perf_counter()
+  standard = GripperSpec()
   rows = []
-  for opening in args.openings:
-    gripper = dataclasses.replace(GripperSpec(), max_opening=opening)  # validates the palm span
+  for opening in sorted({standard.max_opening, *args.openings}):
+    gripper = dataclasses.replace(standard, max_opening=opening)  # validates the palm span
     for category in CATEGORIES:
       rows.append(category_row(category, gripper, args.objects))
+      if gripper != standard:
+        rows[-1]["standard_hand_seeds_succeeding"] = standard_seeds_succeeding(category, gripper, args.objects)
       print(rows[-1], flush=True)
-  same = []
-  for opening in args.openings:
-    if opening != GripperSpec().max_opening:
-      gripper = dataclasses.replace(GripperSpec(), max_opening=opening)
-      same += [same_seeds_row(c, gripper, args.objects) for c in CATEGORIES]
-      print(same[-len(CATEGORIES):], flush=True)
-  result = {"settings": "LABEL_SETTINGS", "gripper": GripperSpec().to_dict(), "seeds_of_8cm_hand": same, "mujoco": mujoco.__version__,
+  result = {"settings": "LABEL_SETTINGS", "gripper": standard.to_dict(), "mujoco": mujoco.__version__,
             "machine": platform.node(), "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
   print(f"wrote {atomic_write_json(args.out, result)} ({result['seconds']} s)")
   return 0

@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 
 from dggn_jax.io import atomic_write_json
-from dggn_jax.sim.reference import reference_trial
+from dggn_jax.sim.reference import contacts, reference_trial
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
 from hard_categories import rim_grasps, scene_model, summary
@@ -40,8 +40,7 @@ SEEDS, PER_SEED = 10, 30
 
 def touches_table(tm, data: mujoco.MjData) -> bool:
   """True if any object piece penetrates the table in ``data`` (contacts of the last step)."""
-  con = data.contact[:data.ncon]
-  geom, dist = np.asarray(con.geom).reshape(-1, 2), np.asarray(con.dist)
+  dist, geom = contacts(data)
   pair = np.isin(geom, tm.object_geoms).any(axis=1) & (geom == tm.table_geom).any(axis=1)
   return bool(np.any(pair & (dist < 0.0)))
 

@@ -34,7 +34,8 @@ def _euler_to_quat(e: np.ndarray) -> np.ndarray:
   return q
 
 
-def _gripper_contacts(tm: TrialModel, data: mujoco.MjData):
+def contacts(data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+  """(distance (n,), geom pair (n, 2)) of the n active contacts in ``data``."""
   con = data.contact[:data.ncon]
   return np.asarray(con.dist), np.asarray(con.geom).reshape(-1, 2)
 
@@ -55,7 +56,7 @@ def initial_collision(tm: TrialModel, action: np.ndarray, data: mujoco.MjData | 
   data = mujoco.MjData(m) if data is None else data
   _place(tm, m, data, action)
   mujoco.mj_forward(m, data)
-  dist, geom = _gripper_contacts(tm, data)
+  dist, geom = contacts(data)
   grip = np.isin(geom, tm.gripper_geoms).any(axis=1)
   return bool(np.any(grip & (dist < -tm.settings.collision_depth)))
 
@@ -86,7 +87,7 @@ def reference_trial(tm: TrialModel, action, data: mujoco.MjData | None = None,
                 and np.max(np.abs(data.qvel)) < s.max_speed)
 
   def pads_touch_object():
-    dist, geom = _gripper_contacts(tm, data)
+    dist, geom = contacts(data)
     obj = np.isin(geom, tm.object_geoms)
     touching = dist < 0.0
 
