@@ -256,3 +256,26 @@ def test_a_settings_field_added_later_does_not_relabel_finished_shards():
   assert not _same_settings(stored, LABEL_SETTINGS.replace(max_plane_pairs=2))
   assert not _same_settings({**stored, "no_such_field": 1}, LABEL_SETTINGS)
   assert not _same_settings(None, LABEL_SETTINGS)
+
+
+def test_the_hand_of_a_label_directory_is_read_back_and_mixed_hands_are_refused(labelled, tmp_path):
+  """What `dggn train --stage outcome` draws: the hand recorded in the shards, one for all."""
+  from dggn_jax.data.shards import labelled_gripper, write_shard
+  from dggn_jax.sim.cli import parse_gripper
+  from dggn_jax.sim.gripper import GripperSpec
+  out, paths = labelled
+  assert labelled_gripper(out) == GripperSpec().to_dict()
+  arrays, meta = read_shard(paths[0])
+  mixed = tmp_path / "mixed"
+  write_shard(mixed / "shard_a.npz", arrays, meta)
+  write_shard(mixed / "shard_z.npz", arrays, dict(meta, gripper=GripperSpec(max_opening=0.1).to_dict()))
+  with pytest.raises(ValueError, match="different grippers.*shard_z"):
+    labelled_gripper(mixed)
+  with pytest.raises(FileNotFoundError, match="dggn label"):
+    labelled_gripper(tmp_path / "empty")
+  assert parse_gripper(["max_opening=0.1", "palm_size=[0.25, 0.06, 0.05]"]) == GripperSpec(
+      max_opening=0.1, palm_size=(0.25, 0.06, 0.05))
+  for bad, match in ((["max_opening"], "KEY=VALUE"), (["max_opening=0.1.2"], "not a TOML value"),
+                     (["opening=0.1"], "unknown --gripper keys"), (["max_opening=-0.1"], "positive")):
+    with pytest.raises(ValueError, match=match):
+      parse_gripper(bad)

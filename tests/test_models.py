@@ -9,6 +9,7 @@ import pytest
 
 from dggn_jax.models import ModelConfig, build
 from dggn_jax.models.networks import apply
+from dggn_jax.sim.gripper import GripperSpec
 
 # pregrasp="scene": these unit tests feed the networks directly, without projection matrices (the
 # default, "gripper", has its own tests below and in test_plan_eval / test_pregrasp).
@@ -123,8 +124,9 @@ def test_camera_frame_actions_ignore_a_rigid_motion_of_scene_and_camera():
                          apply(gd_w, params_w, "predict", rgbd, view, in_cam), atol=1e-5)
 
 
-EARLIER = {"action_frame": "world", "pregrasp": "scene"}  # later fields: what configs had before them
-LATER = {"action_frame": "camera", "pregrasp": "gripper"}  # another value of each
+# later fields: what configs had before them, and another value of each
+EARLIER = {"action_frame": "world", "pregrasp": "scene", "gripper": GripperSpec().to_dict()}
+LATER = {"action_frame": "camera", "pregrasp": "gripper", "gripper": GripperSpec(max_opening=0.1).to_dict()}
 
 
 def test_configs_without_later_fields_still_match_their_checkpoints():
@@ -179,6 +181,19 @@ def test_gripper_pregrasp_net_is_the_scene_net_fed_the_drawn_image():
     assert not np.allclose(got, apply(gd_s, params, "predict", rgbd, view, action), atol=1e-5)
     with pytest.raises(ValueError, match="projection"):
       apply(gd_g, params, "predict", rgbd, view, action)
+  # The config's hand is the one drawn: a 12 cm hand, approaching from above (its fingers seen
+  # beside the palm, not hidden behind it), gives other images and so other logits.
+  wide = GripperSpec(max_opening=0.12)
+  gd_w, _ = build(dataclasses.replace(scene, pregrasp="gripper", gripper=wide.to_dict()))
+  down = jnp.diag(jnp.array([1.0, -1.0, -1.0]))
+  action = jnp.stack([geometry.transform_to_action(geometry.make_transform(down, jnp.array([dx, 0.0, 0.05])))
+                      for dx in (0.0, 0.02, -0.03)])
+  drawn = jax.vmap(pregrasp.draw_gripper)(rgbd, view, proj, action)
+  drawn_w = jax.vmap(lambda *x: pregrasp.draw_gripper(*x, gripper=wide))(rgbd, view, proj, action)
+  assert float(jnp.mean(jnp.any(drawn_w != drawn, -1))) > 0.002  # its wider fingers, a few pixels at 32 x 32
+  got_w = apply(gd_w, params, "predict", rgbd, view, action, proj)
+  np.testing.assert_allclose(got_w, apply(gd_s, params, "outcome", drawn_w, view, action), rtol=1e-4, atol=1e-5)
+  assert not np.allclose(got_w, apply(gd_g, params, "predict", rgbd, view, action, proj), atol=1e-5)
 
 
 def test_upconv_can_be_the_papers_stride2_deconvolution():

@@ -27,6 +27,7 @@ TINY = {
     "baseline": {"steps": 6, "batch_size": 8, "eval_every": 3, "checkpoint_every": 3, "log_every": 3},
     "evaluate": {"elevations": [15.0, 30.0], "azimuths": 2, "shape_views": 2},
     "plan": {"repeats": 1, "max_steps": 2, "cem_population": 8, "cem_elites": 2},
+    "gripper": {"max_opening": 0.09},  # not the standard hand: the recipe's hand goes everywhere
 }
 
 
@@ -60,6 +61,10 @@ def test_paper_recipe_is_the_paper_scale():
     ({"label": {"trial": {"max_geom_pair": 4}}}, "unknown .label. trial settings keys"),
     ({"label": {"trial": {"max_geom_pairs": 0}}}, "max_geom_pairs"),
     ({"label": {"trial": {"piece_bins": [13]}}}, "piece_bins itself"),
+    ({"gripper": {"max_openin": 0.1}}, "unknown .gripper. keys"),
+    ({"gripper": {"max_opening": 0.3}}, "widen palm_size or narrow max_opening"),
+    ({"gripper": {"finger_force": -1.0}}, "finger_force must be a positive"),
+    ({"model": {"gripper": {"max_opening": 0.1}}}, "in the .gripper. section"),
 ])
 def test_bad_recipes_fail_at_load_time(raw, match):
   with pytest.raises(ValueError, match=match):
@@ -81,6 +86,27 @@ def test_trial_settings_over_the_preset_and_old_workdirs_still_resume(tmp_path):
   pipeline.Pipeline(plain, tmp_path, progress=False)
   with pytest.raises(ValueError, match="another \\[label\\] section"):
     pipeline.Pipeline(r, tmp_path, progress=False)
+
+
+def test_the_gripper_section_is_one_hand_for_labels_plans_and_the_model(tmp_path):
+  """[gripper] sets the hand the model draws (and the pipeline labels and plans with); the standard
+  hand leaves the model's stored config and hash as they were; a workdir keeps its hand."""
+  from dggn_jax.sim.gripper import GripperSpec
+  plain = load_recipe("quickstart")
+  assert plain.gripper == plain.model.hand == GripperSpec() and "gripper" not in plain.model.to_dict()
+  wide = load_recipe("quickstart", ["gripper.max_opening=0.1", "gripper.finger_force=60.0"])
+  assert wide.model.hand == wide.gripper == GripperSpec(max_opening=0.1, finger_force=60.0)
+  assert wide.section_hash("model") != plain.section_hash("model")
+  assert wide.model.shape_part() == plain.model.shape_part()  # the shape network does not see the hand
+  assert changes_from_source(wide) == {"gripper.max_opening": (0.08, 0.1), "gripper.finger_force": (40.0, 60.0)}
+  pipeline.Pipeline(plain, tmp_path, progress=False)
+  with pytest.raises(ValueError, match="another \\[gripper\\] section"):
+    pipeline.Pipeline(wide, tmp_path, progress=False)
+  # a workdir whose recipe.json predates [gripper] resumes with the standard hand
+  stored = json.loads((tmp_path / "recipe.json").read_text())
+  del stored["gripper"], stored["model"]["gripper"]
+  (tmp_path / "recipe.json").write_text(json.dumps(stored))
+  pipeline.Pipeline(plain, tmp_path, progress=False)
 
 
 def test_overrides():
@@ -116,6 +142,9 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress"]) == 0
   stages = json.loads((work / "stages.json").read_text())
   assert set(stages) == set(pipeline.STAGES)
+  from dggn_jax.data.shards import read_shard
+  for shard in [*(work / "labels").glob("shard_*.npz"), *(work / "labels_eval").glob("shard_*.npz")]:
+    assert read_shard(shard)[1]["gripper"]["max_opening"] == 0.09, shard
   ev = json.loads((work / "results" / "evaluation.json").read_text())
   for model in ("dggn", "baseline"):
     for el in ("15.0", "30.0"):

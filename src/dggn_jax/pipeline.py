@@ -60,7 +60,7 @@ class Pipeline:
     mine = json.loads(json.dumps(self.recipe.to_dict()))  # tuples as the stored JSON has them
     if path.exists():
       old = read_json(path)
-      for k in ("objects", "render", "label", "eval_label"):
+      for k in ("objects", "render", "label", "eval_label", "gripper"):
         # a field newer than the stored recipe counts as equal while it holds its default
         default = json.loads(json.dumps(dataclasses.asdict(type(getattr(self.recipe, k))())))
         if {**default, **(old.get(k) or {})} != mine[k]:
@@ -135,7 +135,8 @@ class Pipeline:
     t0 = time.perf_counter()
     stats: dict = {}
     paths = label_scenes(scenes, self.workdir / out, self.recipe.trial_settings(which), section.seed,
-                         job=self.recipe.label_job(which), progress=self.progress, stats=stats)
+                         job=self.recipe.label_job(which), gripper=self.recipe.gripper,
+                         progress=self.progress, stats=stats)
     from dggn_jax.data.shards import read_shard
     counts = [read_shard(p)[1]["counts"] for p in paths]
     n = sum(c["grasps"] for c in counts)
@@ -309,7 +310,8 @@ class Pipeline:
     by_id = {t[0]: t for t in triples}
     job = self.recipe.label_job("eval_label")
     executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
-                             backend=job.backend, batch_size=job.batch_size, processes=job.processes)
+                             backend=job.backend, gripper=self.recipe.gripper, batch_size=job.batch_size,
+                             processes=job.processes)
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])

@@ -5,6 +5,9 @@
     [label]      seed, settings ("label" | "reference"), piece_bins, trial (TrialSettings fields over
                  the preset, e.g. trial = { max_geom_pairs = 4 }) and job (LabelJob fields)
     [eval_label] the same for the test split's balanced evaluation sets (balanced = true)
+    [gripper]    GripperSpec fields (the hand: opening, fingers, force, friction), one hand for
+                 labelling, planning and the pre-grasp image the model sees; default a Franka-like
+                 8 cm hand
     [model]      ModelConfig fields (one config builds DGGN and the baseline)
     [shape] [outcome] [baseline]   TrainConfig fields of the three training runs
     [evaluate]   elevations, azimuths (views per elevation), batch, shape_views
@@ -25,6 +28,7 @@ from pathlib import Path
 
 from dggn_jax import configs
 from dggn_jax.models import ModelConfig
+from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.train.config import TrainConfig
 
 RECIPE_DIR = Path(__file__).parent / "recipes"
@@ -83,6 +87,7 @@ class Recipe:
   render: RenderSection
   label: LabelSection
   eval_label: LabelSection
+  gripper: GripperSpec
   model: ModelConfig
   shape: TrainConfig
   outcome: TrainConfig
@@ -130,7 +135,8 @@ def _asdict(x):
 
 
 _SECTIONS = {"objects": ObjectsSection, "render": RenderSection, "label": LabelSection,
-             "eval_label": LabelSection, "evaluate": EvaluateSection, "plan": PlanSection}
+             "eval_label": LabelSection, "gripper": GripperSpec, "evaluate": EvaluateSection,
+             "plan": PlanSection}
 _TRAIN_STAGES = {"shape": "shape", "outcome": "outcome", "baseline": "outcome"}
 
 
@@ -179,6 +185,7 @@ def changes_from_source(recipe: Recipe) -> dict[str, tuple] | None:
 
   mine, theirs = recipe.to_dict(), base.to_dict()
   mine.pop("source"), theirs.pop("source")
+  mine["model"].pop("gripper"), theirs["model"].pop("gripper")  # a copy of [gripper]
   walk(theirs, mine, "")
   return out
 
@@ -212,7 +219,11 @@ def recipe_from_dict(raw: dict, source: str = "") -> Recipe:
   out = {"name": str(raw.get("name", Path(source).stem or "recipe")), "source": source}
   for k, cls in _SECTIONS.items():
     out[k] = configs.from_dict(cls, raw.get(k, {}), f"[{k}]")
-  out["model"] = configs.from_dict(ModelConfig, raw.get("model", {}), "[model]")
+  if "gripper" in raw.get("model", {}):
+    raise ValueError(f"{source or 'recipe'}: set the hand in the [gripper] section, not [model] gripper "
+                     "(one hand labels, plans and is drawn into the model's images)")
+  model = {**raw.get("model", {}), "gripper": out["gripper"].to_dict()}
+  out["model"] = configs.from_dict(ModelConfig, model, "[model]")
   for k, stage in _TRAIN_STAGES.items():
     d = dict(raw.get(k, {}))
     if d.setdefault("stage", stage) != stage:

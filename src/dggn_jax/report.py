@@ -188,7 +188,8 @@ def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int =
     px = viz.project_points(np.asarray(views.view[s, v]), np.asarray(views.projection[s, v]), a[None, :3], H, W)
     img = np.asarray(views.rgb[s, v])
     if cfg.pregrasp == "gripper":  # what the state encoder saw: the gripper drawn in
-      drawn = pregrasp.draw_gripper(rgbd[0], views.view[s, v], views.projection[s, v], jnp.asarray(a))
+      drawn = pregrasp.draw_gripper(rgbd[0], views.view[s, v], views.projection[s, v], jnp.asarray(a),
+                                    gripper=cfg.hand)
       img = np.round((np.asarray(drawn[..., :3]) + 0.5) * 255.0).astype(np.uint8)
     scene_img = viz.draw_trajectory(img, px, np.array([labels[g]]), scale=1)
     to_rgb = lambda x: viz.colormap(x[..., 0] + 0.5)

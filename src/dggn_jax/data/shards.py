@@ -49,3 +49,24 @@ def load_grasps(directory: str | os.PathLike) -> dict[str, np.ndarray]:
   if not parts:
     raise FileNotFoundError(f"no shard_*.npz in {directory}")
   return {k: np.concatenate([p[k] for p in parts]) for k in GRASP_FIELDS}
+
+
+def labelled_gripper(directory: str | os.PathLike) -> dict:
+  """The hand (``GripperSpec.to_dict()``) that labelled every shard of ``directory``: what an
+  outcome network trained on them must draw into its pre-grasp images. Raises if the directory has
+  no shards or its shards were labelled with different hands."""
+  hands: dict[str, list[str]] = {}
+  for path in sorted(Path(directory).glob("shard_*.npz")):
+    try:
+      with np.load(path, allow_pickle=False) as z:
+        hand = json.loads(bytes(z["metadata"]).decode())["gripper"]
+    except (KeyError, ValueError, OSError, EOFError) as e:
+      raise ValueError(f"{path} is not a readable grasp shard: {e}") from e
+    hands.setdefault(json.dumps(hand, sort_keys=True), []).append(path.name)
+  if not hands:
+    raise FileNotFoundError(f"no shard_*.npz in {directory}; run `dggn label` first")
+  if len(hands) > 1:
+    listed = "; ".join(f"{json.loads(h)} ({len(n)} shards, e.g. {n[0]})" for h, n in hands.items())
+    raise ValueError(f"the shards of {directory} were labelled with different grippers: {listed}. "
+                     "Relabel them with one hand (delete the others' shards)")
+  return json.loads(next(iter(hands)))

@@ -7,12 +7,13 @@ import dataclasses
 from dggn_jax import configs
 from dggn_jax.geometry import VoxelGrid
 from dggn_jax.rig import DEFAULT_GRID, DEFAULT_GRIPPER_CAMERA, GripperCameraSpec
+from dggn_jax.sim.gripper import GripperSpec
 
 
 # Fields added after checkpoints were first written, with the value every config stored before
 # them had: ``to_dict`` leaves a field out at that value and ``from_dict`` fills it in, so older
 # checkpoints, caches and hashes still match. (pregrasp's default has changed since: "gripper".)
-_ADDED_LATER = {"action_frame": "world", "pregrasp": "scene"}
+_ADDED_LATER = {"action_frame": "world", "pregrasp": "scene", "gripper": GripperSpec().to_dict()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,8 +51,14 @@ class ModelConfig:
   dtype: str = "float32"  # compute dtype of convolutions ("bfloat16" for mixed precision)
   grid: dict = dataclasses.field(default_factory=DEFAULT_GRID.to_dict)
   gripper_camera: dict = dataclasses.field(default_factory=DEFAULT_GRIPPER_CAMERA.to_dict)
+  # The hand the grasps were labelled with (``GripperSpec.to_dict()``), which ``pregrasp="gripper"``
+  # draws into the image. A recipe sets it once, in its [gripper] section, for labelling, planning
+  # and the model alike.
+  gripper: dict = dataclasses.field(default_factory=GripperSpec().to_dict)
 
   def __post_init__(self):
+    # every field present, lists as stored JSON has them: one hand, one dict (and one hash)
+    object.__setattr__(self, "gripper", GripperSpec.from_dict(dict(self.gripper)).to_dict())
     res = self.voxel_grid.resolution
     if self.decoder_base * 2 ** len(self.decoder_widths) != res:
       raise ValueError(f"decoder_base {self.decoder_base} x 2^{len(self.decoder_widths)} must equal the "
@@ -72,6 +79,11 @@ class ModelConfig:
   @property
   def gripper_spec(self) -> GripperCameraSpec:
     return GripperCameraSpec.from_dict(self.gripper_camera)
+
+  @property
+  def hand(self) -> GripperSpec:
+    """The gripper (``sim.gripper.GripperSpec``) that ``pregrasp="gripper"`` draws."""
+    return GripperSpec.from_dict(self.gripper)
 
   def shape_part(self) -> "ModelConfig":
     """This config with ``use_geometry`` on and the outcome network's input options

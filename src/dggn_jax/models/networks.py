@@ -134,6 +134,7 @@ class OutcomeNet(nnx.Module):
     self.use_geometry = cfg.use_geometry
     self.action_frame = cfg.action_frame
     self.pregrasp = cfg.pregrasp
+    self.hand = cfg.hand  # the gripper drawn into the pre-grasp image
     self.state = ImageEncoder(4, cfg.image_size, cfg.state_widths, 16 + 12, cfg.state_dim, rngs=rngs,
                               dtype=dt)
     width = cfg.state_dim
@@ -151,7 +152,8 @@ class OutcomeNet(nnx.Module):
     if self.pregrasp == "gripper":
       if projection is None:
         raise ValueError('pregrasp="gripper" draws the gripper into the image: pass the views\' projection matrices')
-      rgbd = jax.vmap(pregrasp.draw_gripper)(rgbd, view, projection, action)
+      draw = lambda *x: pregrasp.draw_gripper(*x, gripper=self.hand)
+      rgbd = jax.vmap(draw)(rgbd, view, projection, action)
     feats = action_features(action, view if self.action_frame == "camera" else None)
     cond = jnp.concatenate([view.reshape(-1, 16), feats], axis=-1)
     parts = [self.state(rgbd, cond).astype(jnp.float32)]

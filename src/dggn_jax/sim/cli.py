@@ -94,6 +94,23 @@ def _scenes(args):
   return scenes
 
 
+def parse_gripper(items):
+  """GripperSpec from "KEY=VALUE" strings (values in TOML syntax), over the standard hand."""
+  import tomllib
+  from dggn_jax import configs
+  from dggn_jax.sim.gripper import GripperSpec
+  d = {}
+  for item in items:
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+      raise ValueError(f"--gripper needs KEY=VALUE (e.g. max_opening=0.1), got {item!r}")
+    try:
+      d[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError as e:
+      raise ValueError(f"--gripper {item!r}: {value.strip()!r} is not a TOML value ({e})") from e
+  return configs.from_dict(GripperSpec, d, "--gripper")
+
+
 def run(args) -> int:
   from dggn_jax.sim.label import LabelJob, label_scenes
   from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
@@ -108,8 +125,9 @@ def run(args) -> int:
   out = args.out or (default_out(args.workdir, args.balanced) if args.workdir else None)
   if out is None:
     raise ValueError("give --out DIR (or --workdir W, which writes to W/labels)")
+  gripper = parse_gripper(args.gripper or ())
   scenes = select_shard(_scenes(args), parse_shard(args.shard))
-  paths = label_scenes(scenes, out, settings, args.seed, job=job, progress=not args.quiet)
+  paths = label_scenes(scenes, out, settings, args.seed, job=job, gripper=gripper, progress=not args.quiet)
   print(f"{len(paths)} shards in {out}")
   return 0
 
@@ -149,5 +167,9 @@ def register(subparsers) -> None:
   p.add_argument("--processes", type=int, default=0,
                  help="CPU processes (0 = all cores): the trials with --backend mujoco, the seed "
                  "sampling with --backend mjx")
+  p.add_argument("--gripper", nargs="+", metavar="KEY=VALUE",
+                 help="the hand, over the standard 8 cm Franka-like one: GripperSpec fields, e.g. "
+                 "--gripper max_opening=0.1 finger_force=60 (recorded in every shard; a recipe's "
+                 "[gripper] section does the same for dggn reproduce)")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
   p.set_defaults(func=run)

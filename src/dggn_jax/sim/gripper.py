@@ -64,8 +64,10 @@ class GripperSpec:
     if len(self.palm_size) != 3 or not all(s > 0 for s in self.palm_size):
       raise ValueError(f"GripperSpec.palm_size must be three positive extents, got {self.palm_size}")
     if self.palm_size[0] < self.max_opening + 2 * self.finger_thickness:
-      raise ValueError("GripperSpec.palm_size[0] must span both open fingers "
-                       f"({self.max_opening + 2 * self.finger_thickness} m), got {self.palm_size[0]}")
+      span = self.max_opening + 2 * self.finger_thickness
+      raise ValueError(f"GripperSpec.palm_size[0] ({self.palm_size[0]} m) must span both open fingers, "
+                       f"max_opening + 2 finger_thickness = {span:.4g} m: widen palm_size or narrow "
+                       "max_opening")
 
   @property
   def finger_travel(self) -> float:

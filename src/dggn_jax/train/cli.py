@@ -62,9 +62,13 @@ def main(args) -> int:
                                  "checkpoint_every": args.checkpoint_every,
                                  "time_budget_s": args.time_budget}.items() if v is not None}
   cfg = TrainConfig(stage=args.stage, freeze_shape=not args.joint, **overrides)
+  hand = {}
+  if args.stage == "outcome":  # the outcome network draws the hand the grasps were labelled with
+    from dggn_jax.data.shards import labelled_gripper
+    hand = {"gripper": labelled_gripper(Path(args.workdir) / "labels")}
   model_cfg = ModelConfig(use_geometry=args.model == "dggn", image_size=args.image_size,
                           projector_impl=args.projector_impl, dtype=args.dtype,
-                          depth_mode=args.depth_mode, pregrasp=args.pregrasp)
+                          depth_mode=args.depth_mode, pregrasp=args.pregrasp, **hand)
   if args.stage == "shape" and args.model != "dggn":
     raise ValueError("only DGGN has a shape network: use --model dggn with --stage shape")
   data = load_stage_data(args.workdir, grasps=args.stage == "outcome")
