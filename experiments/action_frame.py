@@ -21,8 +21,9 @@ from __future__ import annotations
 import platform
 from pathlib import Path
 
+from dggn_jax.evaluate import se_points
 from joint_finetune import (compare_accuracy, copy_parts, eval_grasps, finished_workdir, model_setting, rerun,
-                            se_points, trained_model, write_result)
+                            trained_model, write_result)
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so a camera-frame run can use it as it is).

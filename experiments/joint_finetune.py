@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import platform
 import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from dggn_jax.evaluate import se_points
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network.
 _SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
@@ -61,11 +62,6 @@ def compare_accuracy(workdirs: dict, models=("dggn", "baseline")) -> tuple[dict,
   diff = {m: {e: round(acc[f"{m}_{new}"][e] - acc[f"{m}_{ref}"][e], 2) for e in acc[f"{m}_{ref}"]}
           for m in models}
   return acc, diff
-
-
-def se_points(n: int, p: float = 0.5) -> float:
-  """Binomial standard error (points) of an accuracy near ``p`` over ``n`` grasps."""
-  return round(100 * math.sqrt(p * (1 - p) / max(n, 1)), 2)
 
 
 def copy_parts(src: Path, dest: Path, names) -> None:

@@ -78,3 +78,9 @@ def test_grouped_view_logits_equal_per_grasp_logits(setup):
     for batch in (5, 64):
       np.testing.assert_allclose(evaluate.view_logits(graphdef, params, data.views, g, v, batch),
                                  per_grasp, atol=1e-4)
+
+
+def test_binomial_standard_error_in_points():
+  from dggn_jax.evaluate import se_points
+  assert se_points(400) == 2.5 and se_points(300, 0.75) == 2.5  # 100 sqrt(p (1 - p) / n)
+  assert se_points(0) == 50.0  # no grasps: the widest error, not a division by zero

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,6 +59,11 @@ def category_percent(values: np.ndarray, categories: np.ndarray) -> dict:
   row = {c: float(100 * values[categories == c].mean()) for c in CATEGORIES if np.any(categories == c)}
   row["all"] = float(100 * values.mean())
   return row
+
+
+def se_points(n: int, p: float = 0.5) -> float:
+  """Binomial standard error, in percentage points, of an accuracy near ``p`` over ``n`` grasps."""
+  return round(100 * math.sqrt(p * (1 - p) / max(n, 1)), 2)
 
 
 def _pad_to(n: int, batch: int) -> int:

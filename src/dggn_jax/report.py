@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dggn_jax import geometry, pregrasp, projector, viz
+from dggn_jax import evaluate, geometry, pregrasp, projector, viz
 from dggn_jax.data.shards import iter_shards
 from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
@@ -336,7 +336,7 @@ def write_report(pipe) -> Path:
            f"{n} balanced evaluation grasps of the test objects ({json.dumps(evaluation['eval_grasps'])}; "
            f"success rate {100 * evaluation['eval_success_rate']:.1f} %), each classified from "
            f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Binomial standard error of an 'all' "
-           f"cell at 75 %: about {100 * np.sqrt(0.75 * 0.25 / max(n, 1)):.1f} points.", ""]
+           f"cell at 75 %: about {evaluate.se_points(n, 0.75):.1f} points.", ""]
     if (W / "labels_eval").is_dir():
       md += absent_categories_markdown((m for _, _, m in iter_shards(W / "labels_eval")),
                                        evaluation["eval_grasps"])
