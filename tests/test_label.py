@@ -268,6 +268,8 @@ def test_the_hand_of_a_label_directory_is_read_back_and_mixed_hands_are_refused(
   arrays, meta = read_shard(paths[0])
   mixed = tmp_path / "mixed"
   write_shard(mixed / "shard_a.npz", arrays, meta)
+  write_shard(mixed / "shard_b.npz", arrays, dict(meta, gripper=dict(meta["gripper"], finger_force=40)))
+  assert labelled_gripper(mixed) == GripperSpec().to_dict()  # 40 and 40.0: one hand
   write_shard(mixed / "shard_z.npz", arrays, dict(meta, gripper=GripperSpec(max_opening=0.1).to_dict()))
   with pytest.raises(ValueError, match="different grippers.*shard_z"):
     labelled_gripper(mixed)

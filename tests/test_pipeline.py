@@ -145,6 +145,17 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   from dggn_jax.data.shards import read_shard
   for shard in [*(work / "labels").glob("shard_*.npz"), *(work / "labels_eval").glob("shard_*.npz")]:
     assert read_shard(shard)[1]["gripper"]["max_opening"] == 0.09, shard
+  # Labels made with another hand than the recipe's (here: the same workdir, recipe.json gone, the
+  # standard hand asked for) are not trained or evaluated on.
+  moved = tmp_path / "moved"
+  moved.mkdir()
+  for part in ("scenes.json", "labels", "labels_eval"):
+    (moved / part).symlink_to(work / part)
+  standard = pipeline.Pipeline(recipe_from_dict({k: v for k, v in TINY.items() if k != "gripper"}), moved,
+                               progress=False)
+  for load in (standard.stage_data, standard.test_data):
+    with pytest.raises(ValueError, match="max_opening 0.09 \\(labels\\) vs 0.08 \\(recipe\\)"):
+      load()
   ev = json.loads((work / "results" / "evaluation.json").read_text())
   for model in ("dggn", "baseline"):
     for el in ("15.0", "30.0"):

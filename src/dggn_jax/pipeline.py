@@ -180,8 +180,20 @@ class Pipeline:
   def stage_data(self):
     if self._stage_data is None:
       from dggn_jax.train.datasets import load_stage_data
+      self._check_hand("labels")
       self._stage_data = load_stage_data(self.workdir, grasps=True)
     return self._stage_data
+
+  def _check_hand(self, label_dir: str) -> None:
+    """The shards of ``W/label_dir`` were labelled with the recipe's hand (shards labelled apart,
+    with ``dggn label --gripper``, may not have been), which the outcome networks draw."""
+    from dggn_jax.data.shards import labelled_gripper
+    hand, mine = labelled_gripper(self.workdir / label_dir), self.recipe.gripper.to_dict()
+    if hand != mine:
+      diff = "; ".join(f"{k} {hand[k]} (labels) vs {mine[k]} (recipe)" for k in mine if hand[k] != mine[k])
+      raise ValueError(f"{self.workdir / label_dir} was labelled with another gripper than the recipe's "
+                       f"[gripper] ({diff}): set [gripper] to the labels' hand (--set gripper.KEY=VALUE) "
+                       "or label again in a new --workdir")
 
   def _train(self, stage_name: str) -> dict:
     from dggn_jax.train.loop import train_stage
@@ -211,6 +223,7 @@ class Pipeline:
       from dggn_jax.scenes import load_scenes
       from dggn_jax.train.datasets import load_grasps, load_renders
       scenes = [s for s in load_scenes(self.workdir / "scenes.json") if s.split == "test"]
+      self._check_hand("labels_eval")
       ids = [s.scene_id for s in scenes]
       views, _ = load_renders(self.workdir, ids)
       self._test_data = (scenes, views, load_grasps(self.workdir, ids, "labels_eval"))

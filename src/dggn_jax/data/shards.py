@@ -55,6 +55,7 @@ def labelled_gripper(directory: str | os.PathLike) -> dict:
   """The hand (``GripperSpec.to_dict()``) that labelled every shard of ``directory``: what an
   outcome network trained on them must draw into its pre-grasp images. Raises if the directory has
   no shards or its shards were labelled with different hands."""
+  from dggn_jax.sim.gripper import GripperSpec
   hands: dict[str, list[str]] = {}
   for path in sorted(Path(directory).glob("shard_*.npz")):
     try:
@@ -62,6 +63,7 @@ def labelled_gripper(directory: str | os.PathLike) -> dict:
         hand = json.loads(bytes(z["metadata"]).decode())["gripper"]
     except (KeyError, ValueError, OSError, EOFError) as e:
       raise ValueError(f"{path} is not a readable grasp shard: {e}") from e
+    hand = GripperSpec.from_dict(hand).to_dict()  # one form per hand (60 and 60.0 alike)
     hands.setdefault(json.dumps(hand, sort_keys=True), []).append(path.name)
   if not hands:
     raise FileNotFoundError(f"no shard_*.npz in {directory}; run `dggn label` first")

@@ -13,7 +13,10 @@ from dggn_jax.sim.gripper import GripperSpec
 # Fields added after checkpoints were first written, with the value every config stored before
 # them had: ``to_dict`` leaves a field out at that value and ``from_dict`` fills it in, so older
 # checkpoints, caches and hashes still match. (pregrasp's default has changed since: "gripper".)
-_ADDED_LATER = {"action_frame": "world", "pregrasp": "scene", "gripper": GripperSpec().to_dict()}
+_ADDED_LATER = {"action_frame": "world", "pregrasp": "scene", "gripper": {  # the hand before [gripper]
+    "max_opening": 0.08, "finger_length": 0.05, "finger_width": 0.02, "finger_thickness": 0.012,
+    "palm_size": [0.2, 0.06, 0.05], "palm_mass": 0.6, "finger_mass": 0.05, "finger_force": 40.0,
+    "finger_kp": 2000.0, "finger_damping": 100.0, "pad_friction": 0.8, "weld_solref": [0.01, 1.0]}}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -61,8 +61,14 @@ class GripperSpec:
       v = getattr(self, name)
       if not (isinstance(v, (int, float)) and v > 0 and v == v and v != float("inf")):
         raise ValueError(f"GripperSpec.{name} must be a positive finite number, got {v!r}")
-    if len(self.palm_size) != 3 or not all(s > 0 for s in self.palm_size):
+    if len(self.palm_size) != 3 or not all(isinstance(s, (int, float)) and s > 0 for s in self.palm_size):
       raise ValueError(f"GripperSpec.palm_size must be three positive extents, got {self.palm_size}")
+    if len(self.weld_solref) != 2 or not all(isinstance(s, (int, float)) and s > 0 for s in self.weld_solref):
+      raise ValueError(f"GripperSpec.weld_solref must be (time constant, damping ratio) > 0, got {self.weld_solref}")
+    # floats throughout: 60 and 60.0 are one hand, with one stored form and one hash
+    for f in dataclasses.fields(self):
+      v = getattr(self, f.name)
+      object.__setattr__(self, f.name, tuple(float(x) for x in v) if isinstance(v, (tuple, list)) else float(v))
     if self.palm_size[0] < self.max_opening + 2 * self.finger_thickness:
       span = self.max_opening + 2 * self.finger_thickness
       raise ValueError(f"GripperSpec.palm_size[0] ({self.palm_size[0]} m) must span both open fingers, "

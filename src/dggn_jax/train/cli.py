@@ -42,7 +42,8 @@ def load_params(directory: Path, model_cfg: ModelConfig):
     diff = config_diff(dataclasses.asdict(a), dataclasses.asdict(b))
     raise ValueError(f"the network in {directory} was trained with another model config "
                      f"({'; '.join(diff[:4])}); use the same model settings as its stage "
-                     f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl/--pregrasp, recipe [model]), "
+                     f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl/--pregrasp, recipe [model]; "
+                     f"the hand: recipe [gripper], or the labels' for dggn train), "
                      f"or retrain it")
   graphdef, params = build(trained)
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
