@@ -310,7 +310,7 @@ class Pipeline:
     from dggn_jax.sim.executor import SceneExecutor
     path = self.workdir / "results" / "planning.json"
     fp = self._fingerprint("plan")
-    if (hit := self._cached(path, fp)) is not None:
+    if self._cached(path, fp) is not None:
       return {"cached": True}
     cfg = self.recipe.plan
     scenes, views, _ = self.test_data()
