@@ -21,19 +21,28 @@ def write_shard(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
   return atomic_write_npz(path, metadata=blob, **out)
 
 
-def read_shard(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
-  """Arrays and metadata of one shard; ValueError if it is not a readable, valid shard."""
+def _load(path: str | os.PathLike, arrays: bool) -> tuple[dict[str, np.ndarray] | None, dict]:
   path = Path(path)
   if not path.exists():
     raise FileNotFoundError(f"no shard at {path}")
   try:
     with np.load(path, allow_pickle=False) as z:
-      arrays = {k: z[k] for k in z.files if k != "metadata"}
       meta = json.loads(bytes(z["metadata"]).decode())
+      return ({k: z[k] for k in z.files if k != "metadata"} if arrays else None), meta
   except (KeyError, ValueError, OSError, EOFError) as e:
     raise ValueError(f"{path} is not a readable grasp shard: {e}") from e
+
+
+def read_shard(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+  """Arrays and metadata of one shard; ValueError if it is not a readable, valid shard."""
+  arrays, meta = _load(path, arrays=True)
   validate(arrays, meta)
   return arrays, meta
+
+
+def read_meta(path: str | os.PathLike) -> dict:
+  """The metadata of one shard alone (its arrays are not read or validated)."""
+  return _load(path, arrays=False)[1]
 
 
 def iter_shards(directory: str | os.PathLike) -> Iterator[tuple[Path, dict, dict]]:
@@ -58,12 +67,10 @@ def labelled_gripper(directory: str | os.PathLike) -> dict:
   from dggn_jax.sim.gripper import GripperSpec
   hands: dict[str, list[str]] = {}
   for path in sorted(Path(directory).glob("shard_*.npz")):
-    try:
-      with np.load(path, allow_pickle=False) as z:
-        hand = json.loads(bytes(z["metadata"]).decode())["gripper"]
-    except (KeyError, ValueError, OSError, EOFError) as e:
-      raise ValueError(f"{path} is not a readable grasp shard: {e}") from e
-    hand = GripperSpec.from_dict(hand).to_dict()  # one form per hand (60 and 60.0 alike)
+    meta = read_meta(path)
+    if "gripper" not in meta:
+      raise ValueError(f"{path} is not a readable grasp shard: its metadata has no gripper")
+    hand = GripperSpec.from_dict(meta["gripper"]).to_dict()  # one form per hand (60 and 60.0 alike)
     hands.setdefault(json.dumps(hand, sort_keys=True), []).append(path.name)
   if not hands:
     raise FileNotFoundError(f"no shard_*.npz in {directory}; run `dggn label` first")
