@@ -44,6 +44,11 @@ def test_shapes_of_both_models():
   assert local.shape == (2, 16, 16, 2)
   gdb, pb = build(dataclasses.replace(TINY, use_geometry=False))
   assert jax.jit(lambda p: apply(gdb, p, "predict", rgbd, view, action))(pb).shape == (2,)
+  # the abstract build (restore targets, graphdef-only callers): the same graph, shapes and dtypes
+  gda, abstract = build(TINY, abstract=True)
+  assert gda == gd
+  assert jax.tree.map(lambda x: (x.shape, x.dtype), abstract) == jax.tree.map(lambda x: (x.shape, x.dtype), params)
+  assert all(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree.leaves(abstract))
 
 
 def test_baseline_is_dggn_without_geometry():

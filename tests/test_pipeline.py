@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -9,7 +10,10 @@ import pytest
 
 from dggn_jax import pipeline
 from dggn_jax.cli import main as dggn
+from dggn_jax.models import ModelConfig
 from dggn_jax.recipe import apply_override, builtin_recipes, changes_from_source, load_recipe, recipe_from_dict
+from dggn_jax.train.cli import configs_for
+from dggn_jax.train.config import TrainConfig
 
 TINY = {
     "name": "tiny",
@@ -163,10 +167,24 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
       assert 0 <= row["all"] <= 100 and set(row) - {"all"} <= set(ev["eval_grasps"])
   assert 0 <= ev["shape"]["test"]["voxel_iou"] <= 1
   # The experiments' entry to the shape scores is the evaluate stage's own.
-  again = pipeline.Pipeline(load_recipe(recipe), work, progress=False).shape_quality()
+  pipe = pipeline.Pipeline(load_recipe(recipe), work, progress=False)
+  again = pipe.shape_quality()
   for split in ("test", "train"):
     assert again[split]["voxel_iou"] == pytest.approx(ev["shape"][split]["voxel_iou"], abs=1e-6)
     assert again[split]["views"] == ev["shape"][split]["views"]
+  # `dggn train` on this workdir continues the pipeline's networks: the recipe's [model] and
+  # training section (flags over them); without recipe.json, the standard model at the renders' size.
+  model, train = configs_for(_train_args("--workdir", str(work), "--stage", "outcome", "--model", "baseline",
+                                         "--steps", "9"), 32)
+  assert model == pipe.model_config("baseline") and train == dataclasses.replace(pipe.recipe.baseline, steps=9)
+  bare = tmp_path / "bare"  # labels alone, as `dggn label` leaves them
+  bare.mkdir()
+  (bare / "labels").symlink_to(work / "labels")
+  model, train = configs_for(_train_args("--workdir", str(bare), "--stage", "outcome", "--joint"), 32)
+  assert (model.image_size, model.shape_widths, model.hand.max_opening) == (32, ModelConfig().shape_widths, 0.09)
+  assert train == TrainConfig(stage="outcome", freeze_shape=False)
+  with pytest.raises(ValueError, match="renders in .* are 32 px but the model expects 64 px; give --image-size 32"):
+    configs_for(_train_args("--workdir", str(bare), "--stage", "shape", "--image-size", "64"), 32)
   plan = json.loads((work / "results" / "planning.json").read_text())
   assert set(plan["tables"]) == {"random_directions", "cem"}
   assert plan["tables"]["cem"]["dggn"]["searches"] == plan["searches"] > 0
@@ -185,6 +203,14 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   recipe.write_text(_toml(other))
   assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--stages", "render"]) == 2
   assert "[render]" in capsys.readouterr().err
+
+
+def _train_args(*argv):
+  import argparse
+  from dggn_jax.train import cli as train_cli
+  p = argparse.ArgumentParser()
+  train_cli.register(p.add_subparsers())
+  return p.parse_args(["train", *argv])
 
 
 def _toml(d: dict) -> str:

@@ -137,8 +137,8 @@ class Pipeline:
     paths = label_scenes(scenes, self.workdir / out, self.recipe.trial_settings(which), section.seed,
                          job=self.recipe.label_job(which), gripper=self.recipe.gripper,
                          progress=self.progress, stats=stats)
-    from dggn_jax.data.shards import read_shard
-    counts = [read_shard(p)[1]["counts"] for p in paths]
+    from dggn_jax.data.shards import read_meta  # label_scenes wrote or validated each shard
+    counts = [read_meta(p)["counts"] for p in paths]
     n = sum(c["grasps"] for c in counts)
     return {"shards": len(paths), "grasps": n, "success_rate": sum(c["successes"] for c in counts) / max(n, 1),
             "in_collision_rate": sum(c["in_collision"] for c in counts) / max(n, 1),
@@ -268,7 +268,7 @@ class Pipeline:
     cats = np.array([s.category for s in scenes])
     outcome = {}
     for model in ("baseline", "dggn"):
-      graphdef, _ = build(self.model_config(model))
+      graphdef, _ = build(self.model_config(model), abstract=True)
       params = self.params(model, "outcome")
       outcome[model] = evaluate.outcome_table(graphdef, params, views, grasps, cats, angles,
                                               elevations=cfg.elevations, batch=cfg.batch,
@@ -289,7 +289,7 @@ class Pipeline:
     from dggn_jax.scenes import load_scenes
     scenes, views, _ = self.test_data()
     view_ids = _spread_views(self.view_angles(scenes[0].scene_id), self.recipe.evaluate.shape_views)
-    graphdef, _ = build(self.model_config("dggn"))
+    graphdef, _ = build(self.model_config("dggn"), abstract=True)
     shape_params = self.params("dggn", "shape")
     shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
                                             self.voxels([s.scene_id for s in scenes]), view_ids)}
@@ -331,7 +331,7 @@ class Pipeline:
     tables, trajectories = {}, {}
     with executor:  # ends its C MuJoCo worker processes, if it started any
       for model in ("baseline", "dggn"):
-        graphdef, _ = build(self.model_config(model))
+        graphdef, _ = build(self.model_config(model), abstract=True)
         params = self.params(model, "outcome")
         for name in cfg.planners:
           t0 = time.perf_counter()

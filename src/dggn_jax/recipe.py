@@ -167,6 +167,15 @@ def load_recipe(recipe: str | Path, overrides=()) -> Recipe:
   return recipe_from_dict(raw, str(path))
 
 
+def stored_recipe(path: str | Path) -> Recipe:
+  """The recipe a pipeline stored in a workdir (``W/recipe.json``, ``Recipe.to_dict`` as JSON)."""
+  from dggn_jax.io import read_json
+  raw = read_json(path)
+  raw.pop("source", None)
+  raw.get("model", {}).pop("gripper", None)  # a copy of [gripper]
+  return recipe_from_dict(raw, str(path))
+
+
 def changes_from_source(recipe: Recipe) -> dict[str, tuple] | None:
   """{"section.key": (value in the recipe file, value in ``recipe``)} for every setting that
   differs (what ``--set`` changed); None when the source file is gone or no longer loads."""
@@ -196,10 +205,7 @@ def apply_override(raw: dict, text: str) -> None:
   parts = [k.strip() for k in key.split(".")]
   if not sep or len(parts) < 2 or not all(parts):
     raise ValueError(f"--set needs SECTION.KEY=VALUE (e.g. shape.steps=100), got {text!r}")
-  try:
-    v = tomllib.loads(f"v = {value.strip()}")["v"]
-  except tomllib.TOMLDecodeError:
-    v = value.strip()
+  v = configs.toml_value(value)
   node = raw
   for k in parts[:-1]:
     node = node.setdefault(k, {})

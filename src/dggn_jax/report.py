@@ -123,7 +123,7 @@ def figure_shapes(pipe, scenes, views, shape_params, path: Path, max_scenes: int
   """Per test scene: input RGB and depth, predicted vs true depth and silhouette in the input view,
   and predicted vs ground-truth voxels seen from a novel view (60 deg elevation, opposite side)."""
   cfg = pipe.recipe.model
-  graphdef, _ = build(pipe.model_config("dggn"))
+  graphdef, _ = build(pipe.model_config("dggn"), abstract=True)
   shape = _shape_fn(graphdef)
   angles = pipe.view_angles(scenes[0].scene_id)
   v_in = int(np.flatnonzero(np.isclose(angles[:, 1], 15.0))[0]) if np.any(np.isclose(angles[:, 1], 15.0)) else 0
@@ -167,7 +167,7 @@ def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int =
   centre), and DGGN's local 48x48 depth and silhouette from the predicted grid next to the same from
   the true grid."""
   cfg = pipe.recipe.model
-  graphdef, _ = build(pipe.model_config("dggn"))
+  graphdef, _ = build(pipe.model_config("dggn"), abstract=True)
   params = pipe.params("dggn", "outcome")
   shape = _shape_fn(graphdef)
   local = jax.jit(lambda p, occ, a: apply(graphdef, p, "local_view", occ, a))

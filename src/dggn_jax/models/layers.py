@@ -53,7 +53,10 @@ class ImageEncoder(nnx.Module):
     self.blocks = nnx.List(blocks)
     side = image_size // (2 ** (len(widths) + 1))
     if side < 1:
-      raise ValueError(f"image_size {image_size} is too small for {len(widths)} downsamplings")
+      raise ValueError(f"image_size {image_size} is too small for {len(widths)} downsamplings (the "
+                       f"encoder halves it {len(widths) + 1} times; at least {2 ** (len(widths) + 1)} px): "
+                       "give the encoder fewer widths (recipe [model] shape_widths/state_widths/"
+                       "local_widths) or render larger images")
     self.norm = nnx.GroupNorm(cin, num_groups=_groups(cin), rngs=rngs, dtype=dtype)
     self.cond = nnx.Linear(cond_dim, 128, rngs=rngs, dtype=dtype) if cond_dim else None
     self.fc1 = nnx.Linear(side * side * cin + (128 if cond_dim else 0), out_dim, rngs=rngs, dtype=dtype)

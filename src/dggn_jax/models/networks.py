@@ -217,9 +217,15 @@ class DGGN(nnx.Module):
     return logits.reshape(m, k)
 
 
-def build(cfg: ModelConfig, seed: int = 0):
-  """(graphdef, params) of a freshly initialised DGGN (or baseline) for ``cfg``."""
-  return nnx.split(DGGN(cfg, rngs=nnx.Rngs(seed)))
+def build(cfg: ModelConfig, seed: int = 0, abstract: bool = False):
+  """(graphdef, params) of a freshly initialised DGGN (or baseline) for ``cfg``.
+
+  ``abstract``: the params as shapes and dtypes only (``jax.ShapeDtypeStruct``), for a caller that
+  needs the graphdef or a checkpoint's restore target. It skips the initialisers, whose ~100
+  small programs cost 15-25 s of compilation on a CPU in every new process.
+  """
+  make = lambda: DGGN(cfg, rngs=nnx.Rngs(seed))
+  return nnx.split(nnx.eval_shape(make) if abstract else make())
 
 
 def apply(graphdef, params, method: str, *args, **kwargs):

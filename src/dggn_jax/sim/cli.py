@@ -96,7 +96,6 @@ def _scenes(args):
 
 def parse_gripper(items):
   """GripperSpec from "KEY=VALUE" strings (values in TOML syntax), over the standard hand."""
-  import tomllib
   from dggn_jax import configs
   from dggn_jax.sim.gripper import GripperSpec
   d = {}
@@ -104,10 +103,7 @@ def parse_gripper(items):
     key, sep, value = item.partition("=")
     if not sep or not key.strip():
       raise ValueError(f"--gripper needs KEY=VALUE (e.g. max_opening=0.1), got {item!r}")
-    try:
-      d[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
-    except tomllib.TOMLDecodeError as e:
-      raise ValueError(f"--gripper {item!r}: {value.strip()!r} is not a TOML value ({e})") from e
+    d[key.strip()] = configs.toml_value(value)
   return configs.from_dict(GripperSpec, d, "--gripper")
 
 

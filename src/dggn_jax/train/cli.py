@@ -7,6 +7,11 @@
 Each run lives in ``W/train/<model>-<stage>/`` (checkpoints with their configs, metrics.jsonl) and
 resumes from its last checkpoint unless ``--no-resume``. Stage 2 of DGGN starts from the latest
 shape checkpoint in ``W/train/dggn-shape/``.
+
+A workdir made by ``dggn reproduce``/``quickstart`` keeps its recipe (``W/recipe.json``): its
+[model] and the stage's training section ([shape], [outcome] or [baseline]) are the defaults here,
+so a run continues the pipeline's own. Elsewhere the defaults are the standard model at the renders'
+size. The flags below change either. The outcome networks draw the hand the labels were made with.
 """
 
 from __future__ import annotations
@@ -45,34 +50,58 @@ def load_params(directory: Path, model_cfg: ModelConfig):
                      f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl/--pregrasp, recipe [model]; "
                      f"the hand: recipe [gripper], or the labels' for dggn train), "
                      f"or retrain it")
-  graphdef, params = build(trained)
+  import jax
+  _, params = build(trained, abstract=True)  # the restore's target: shapes, no initialisation
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
   tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
   ckpt = Checkpointer(directory / "checkpoints", stored)
-  state = ckpt.restore(steps.init_state(params, tx))
+  state = ckpt.restore(jax.eval_shape(lambda p: steps.init_state(p, tx), params))
   ckpt.close()
   return state.params
 
 
-def main(args) -> int:
-  from dggn_jax.train.datasets import load_stage_data
-  from dggn_jax.train.loop import train_stage
+_MODEL_FLAGS = ("image_size", "projector_impl", "dtype", "depth_mode", "pregrasp")
+_RECIPE_SECTION = {("dggn", "shape"): "shape", ("dggn", "outcome"): "outcome",
+                   ("baseline", "outcome"): "baseline"}
+
+
+def configs_for(args, image_size: int):
+  """(ModelConfig, TrainConfig) of a ``dggn train`` call. A workdir made by a recipe
+  (``W/recipe.json``) trains with that recipe's [model] and training section (the networks the
+  pipeline's later stages load); otherwise the defaults at the renders' size. Flags override both."""
+  from dggn_jax.recipe import stored_recipe
+  stored = Path(args.workdir) / "recipe.json"
+  recipe = stored_recipe(stored) if stored.exists() else None
+  if recipe is not None:
+    print(f"model and training settings: {stored} ([model], [{_RECIPE_SECTION[args.model, args.stage]}]), "
+          "flags over them")
+  model = recipe.model if recipe else ModelConfig(image_size=image_size)
+  flags = {k: getattr(args, k) for k in _MODEL_FLAGS if getattr(args, k) is not None}
+  if args.stage == "outcome":  # the outcome network draws the hand the grasps were labelled with
+    from dggn_jax.data.shards import labelled_gripper
+    flags["gripper"] = labelled_gripper(Path(args.workdir) / "labels")
+  model = dataclasses.replace(model, use_geometry=args.model == "dggn", **flags)
+  if model.image_size != image_size:
+    raise ValueError(f"the renders in {args.workdir}/renders are {image_size} px but the model expects "
+                     f"{model.image_size} px; give --image-size {image_size} or render at {model.image_size}")
+  train = getattr(recipe, _RECIPE_SECTION[args.model, args.stage]) if recipe else TrainConfig(stage=args.stage)
   overrides = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,
                                  "learning_rate": args.lr, "seed": args.seed,
                                  "eval_every": args.eval_every,
                                  "checkpoint_every": args.checkpoint_every,
                                  "time_budget_s": args.time_budget}.items() if v is not None}
-  cfg = TrainConfig(stage=args.stage, freeze_shape=not args.joint, **overrides)
-  hand = {}
-  if args.stage == "outcome":  # the outcome network draws the hand the grasps were labelled with
-    from dggn_jax.data.shards import labelled_gripper
-    hand = {"gripper": labelled_gripper(Path(args.workdir) / "labels")}
-  model_cfg = ModelConfig(use_geometry=args.model == "dggn", image_size=args.image_size,
-                          projector_impl=args.projector_impl, dtype=args.dtype,
-                          depth_mode=args.depth_mode, pregrasp=args.pregrasp, **hand)
+  if args.joint:
+    overrides["freeze_shape"] = False
+  return model, dataclasses.replace(train, **overrides)
+
+
+def main(args) -> int:
+  from dggn_jax.train.datasets import load_stage_data
+  from dggn_jax.train.loop import train_stage
   if args.stage == "shape" and args.model != "dggn":
     raise ValueError("only DGGN has a shape network: use --model dggn with --stage shape")
   data = load_stage_data(args.workdir, grasps=args.stage == "outcome")
+  model_cfg, cfg = configs_for(args, int(data.views.rgb.shape[2]))
   init = None
   if args.stage == "outcome" and args.model == "dggn":
     shape_dir = run_dir(args.workdir, "dggn", "shape")
@@ -106,12 +135,13 @@ def register(subparsers) -> None:
   p.add_argument("--time-budget", type=float, metavar="SECONDS",
                  help="stop this call after SECONDS (compile included), checkpointed; a later call resumes")
   p.add_argument("--joint", action="store_true", help="stage 2: fine-tune the shape network too")
-  p.add_argument("--image-size", type=int, default=128, help="render size the model expects")
-  p.add_argument("--projector-impl", choices=("xla", "pallas"), default="xla")
-  p.add_argument("--depth-mode", choices=("hard", "blend", "expected"), default="blend")
-  p.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
-  p.add_argument("--pregrasp", choices=("gripper", "scene"), default=ModelConfig.pregrasp,
+  d = ModelConfig()
+  p.add_argument("--image-size", type=int, help="render size the model expects (default: the renders')")
+  p.add_argument("--projector-impl", choices=("xla", "pallas"), help=f"default {d.projector_impl}; pallas on GPU")
+  p.add_argument("--depth-mode", choices=("hard", "blend", "expected"), help=f"default {d.depth_mode}")
+  p.add_argument("--dtype", choices=("float32", "bfloat16"), help=f"default {d.dtype}")
+  p.add_argument("--pregrasp", choices=("gripper", "scene"),
                  help="outcome stage: the state encoder sees the gripper drawn into the scene at the "
-                      "grasp pose (the paper's pre-grasp image, default) or the static scene alone")
+                      f"grasp pose (the paper's pre-grasp image) or the static scene alone (default {d.pregrasp})")
   p.add_argument("--no-resume", action="store_true", help="start over instead of resuming")
   p.set_defaults(func=main)

@@ -110,18 +110,23 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   ndev = mesh.devices.size
   if cfg.batch_size % ndev:
     raise ValueError(f"batch_size {cfg.batch_size} must be a multiple of the {ndev} devices")
-  graphdef, params = build(model_cfg, cfg.seed)
-  if init_params is not None:
-    params = jax.tree.map(lambda a, b: jnp.asarray(b, a.dtype), params, init_params)
-  tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
-  replicated = NamedSharding(mesh, P())
-  state = jax.device_put(steps.init_state(params, tx), replicated)
   # A shape-stage checkpoint is keyed without use_geometry and the outcome network's input options
   # (they change no parameter): a camera-frame or gripper-drawn run uses the same shape network.
   keyed = model_cfg.shape_part() if cfg.stage == "shape" else model_cfg
   ckpt = Checkpointer(workdir / "checkpoints", {"model": keyed.to_dict(), "train": _identity(cfg)})
-  if resume and ckpt.latest_step() is not None:
-    state = ckpt.restore(state)
+  resuming = resume and ckpt.latest_step() is not None
+  # a resumed run restores every parameter: it needs their shapes, not an initialisation
+  graphdef, params = build(model_cfg, cfg.seed, abstract=resuming)
+  if init_params is not None and not resuming:
+    params = jax.tree.map(lambda a, b: jnp.asarray(b, a.dtype), params, init_params)
+  tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
+  replicated = NamedSharding(mesh, P())
+  if resuming:
+    target = jax.eval_shape(lambda p: steps.init_state(p, tx), params)
+    state = ckpt.restore(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
+                                      target))
+  else:
+    state = jax.device_put(steps.init_state(params, tx), replicated)
   start = int(state.step)
   views_data = jax.device_put(data.views, replicated)
   step_fn = steps.make_train_step(graphdef, model_cfg, cfg, tx, _sampler(data, cfg, "train", cfg.batch_size),
