@@ -144,3 +144,9 @@ def test_time_budget_stops_checkpointed_and_resumes_to_the_same_state(tmp_path):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
   with pytest.raises(ValueError, match="time_budget_s must be positive"):
     TrainConfig(time_budget_s=0)
+
+
+def test_a_workdir_without_renders_says_which_command_makes_them(tmp_path):
+  from dggn_jax.train.datasets import load_stage_data
+  with pytest.raises(FileNotFoundError, match="no scenes.json: render its scenes first .*dggn render"):
+    load_stage_data(tmp_path)
