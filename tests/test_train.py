@@ -148,5 +148,5 @@ def test_time_budget_stops_checkpointed_and_resumes_to_the_same_state(tmp_path):
 
 def test_a_workdir_without_renders_says_which_command_makes_them(tmp_path):
   from dggn_jax.train.datasets import load_stage_data
-  with pytest.raises(FileNotFoundError, match="no scenes.json: render its scenes first .*dggn render"):
+  with pytest.raises(FileNotFoundError, match="no scenes at .*scenes.json: render them first .*dggn render"):
     load_stage_data(tmp_path)

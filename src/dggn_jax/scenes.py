@@ -204,6 +204,10 @@ def save_scenes(path: str | os.PathLike, scenes: list[Scene], **meta) -> Path:
 
 def load_scenes(path: str | os.PathLike) -> list[Scene]:
   """Scenes written by ``save_scenes``."""
+  if not Path(path).exists():
+    raise FileNotFoundError(f"no scenes at {path}: render them first (`dggn render --objects OBJECTS "
+                            f"--out {Path(path).parent}`, or the pipeline's render stage: `dggn reproduce "
+                            "--recipe R --workdir W --stages objects render`)")
   doc = read_json(path)
   if not isinstance(doc, dict) or doc.get("format") != SCENES_FORMAT:
     raise ValueError(f"{path} is not a {SCENES_FORMAT} file")

@@ -65,9 +65,6 @@ def load_grasps(workdir: str | Path, scene_ids: list[str], label_dir: str = "lab
 def load_stage_data(workdir: str | Path, *, grasps: bool = True, label_dir: str = "labels") -> StageData:
   """Train and validation data of a workdir (the test split is left to evaluation)."""
   workdir = Path(workdir)
-  if not (workdir / "scenes.json").exists():
-    raise FileNotFoundError(f"{workdir} has no scenes.json: render its scenes first (`dggn render "
-                            f"--objects OBJECTS --out {workdir}`, or `dggn reproduce`)")
   scenes = [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
   ids = [s.scene_id for s in scenes]
   views, elevations = load_renders(workdir, ids)
