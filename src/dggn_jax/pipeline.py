@@ -198,8 +198,7 @@ class Pipeline:
   def _train(self, stage_name: str) -> dict:
     from dggn_jax.train.loop import train_stage
     model, stage = TRAIN_RUNS[stage_name]
-    cfg = {"train_shape": self.recipe.shape, "train_dggn": self.recipe.outcome,
-           "train_baseline": self.recipe.baseline}[stage_name]
+    cfg = self.recipe.training(model, stage)
     init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
     out = train_stage(self.model_config(model), cfg, self.stage_data(), self.run_dir(model, stage),
                       init_params=init, progress=self.progress)

@@ -106,6 +106,10 @@ class Recipe:
   def to_dict(self) -> dict:
     return {f.name: _asdict(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
+  def training(self, model: str, stage: str) -> TrainConfig:
+    """The section that trains ``model``'s ``stage``: [shape], [outcome] (DGGN) or [baseline]."""
+    return getattr(self, TRAIN_SECTIONS[model, stage])
+
   def label_job(self, which: str = "label"):
     from dggn_jax.sim.label import LabelJob
     section = getattr(self, which)
@@ -138,6 +142,7 @@ _SECTIONS = {"objects": ObjectsSection, "render": RenderSection, "label": LabelS
              "eval_label": LabelSection, "gripper": GripperSpec, "evaluate": EvaluateSection,
              "plan": PlanSection}
 _TRAIN_STAGES = {"shape": "shape", "outcome": "outcome", "baseline": "outcome"}
+TRAIN_SECTIONS = {("dggn", "shape"): "shape", ("dggn", "outcome"): "outcome", ("baseline", "outcome"): "baseline"}
 
 
 def builtin_recipes() -> list[str]:
@@ -170,10 +175,14 @@ def load_recipe(recipe: str | Path, overrides=()) -> Recipe:
 def stored_recipe(path: str | Path) -> Recipe:
   """The recipe a pipeline stored in a workdir (``W/recipe.json``, ``Recipe.to_dict`` as JSON)."""
   from dggn_jax.io import read_json
-  raw = read_json(path)
-  raw.pop("source", None)
-  raw.get("model", {}).pop("gripper", None)  # a copy of [gripper]
-  return recipe_from_dict(raw, str(path))
+  return recipe_from_dict(_file_form(read_json(path)), str(path))
+
+
+def _file_form(d: dict) -> dict:
+  """``Recipe.to_dict`` less what a recipe file does not hold: its source and [model]'s copy of [gripper]."""
+  d.pop("source", None)
+  d.get("model", {}).pop("gripper", None)
+  return d
 
 
 def changes_from_source(recipe: Recipe) -> dict[str, tuple] | None:
@@ -192,10 +201,7 @@ def changes_from_source(recipe: Recipe) -> dict[str, tuple] | None:
     elif a != b:
       out[key] = (a, b)
 
-  mine, theirs = recipe.to_dict(), base.to_dict()
-  mine.pop("source"), theirs.pop("source")
-  mine["model"].pop("gripper"), theirs["model"].pop("gripper")  # a copy of [gripper]
-  walk(theirs, mine, "")
+  walk(_file_form(base.to_dict()), _file_form(recipe.to_dict()), "")
   return out
 
 

@@ -50,30 +50,27 @@ def load_params(directory: Path, model_cfg: ModelConfig):
                      f"(e.g. --image-size/--depth-mode/--dtype/--projector-impl/--pregrasp, recipe [model]; "
                      f"the hand: recipe [gripper], or the labels' for dggn train), "
                      f"or retrain it")
-  import jax
   _, params = build(trained, abstract=True)  # the restore's target: shapes, no initialisation
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
   tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
   ckpt = Checkpointer(directory / "checkpoints", stored)
-  state = ckpt.restore(jax.eval_shape(lambda p: steps.init_state(p, tx), params))
+  state = ckpt.restore(steps.abstract_state(params, tx))
   ckpt.close()
   return state.params
 
 
 _MODEL_FLAGS = ("image_size", "projector_impl", "dtype", "depth_mode", "pregrasp")
-_RECIPE_SECTION = {("dggn", "shape"): "shape", ("dggn", "outcome"): "outcome",
-                   ("baseline", "outcome"): "baseline"}
 
 
 def configs_for(args, image_size: int):
   """(ModelConfig, TrainConfig) of a ``dggn train`` call. A workdir made by a recipe
   (``W/recipe.json``) trains with that recipe's [model] and training section (the networks the
   pipeline's later stages load); otherwise the defaults at the renders' size. Flags override both."""
-  from dggn_jax.recipe import stored_recipe
+  from dggn_jax.recipe import TRAIN_SECTIONS, stored_recipe
   stored = Path(args.workdir) / "recipe.json"
   recipe = stored_recipe(stored) if stored.exists() else None
   if recipe is not None:
-    print(f"model and training settings: {stored} ([model], [{_RECIPE_SECTION[args.model, args.stage]}]), "
+    print(f"model and training settings: {stored} ([model], [{TRAIN_SECTIONS[args.model, args.stage]}]), "
           "flags over them")
   model = recipe.model if recipe else ModelConfig(image_size=image_size)
   flags = {k: getattr(args, k) for k in _MODEL_FLAGS if getattr(args, k) is not None}
@@ -84,7 +81,7 @@ def configs_for(args, image_size: int):
   if model.image_size != image_size:
     raise ValueError(f"the renders in {args.workdir}/renders are {image_size} px but the model expects "
                      f"{model.image_size} px; give --image-size {image_size} or render at {model.image_size}")
-  train = getattr(recipe, _RECIPE_SECTION[args.model, args.stage]) if recipe else TrainConfig(stage=args.stage)
+  train = recipe.training(args.model, args.stage) if recipe else TrainConfig(stage=args.stage)
   overrides = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,
                                  "learning_rate": args.lr, "seed": args.seed,
                                  "eval_every": args.eval_every,

@@ -122,9 +122,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
   replicated = NamedSharding(mesh, P())
   if resuming:
-    target = jax.eval_shape(lambda p: steps.init_state(p, tx), params)
-    state = ckpt.restore(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated),
-                                      target))
+    state = ckpt.restore(steps.abstract_state(params, tx, replicated))
   else:
     state = jax.device_put(steps.init_state(params, tx), replicated)
   start = int(state.step)

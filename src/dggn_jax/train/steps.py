@@ -67,6 +67,12 @@ def init_state(params, tx) -> TrainState:
   return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=tx.init(params))
 
 
+def abstract_state(params, tx, sharding=None) -> TrainState:
+  """``init_state``'s shapes and dtypes (placed by ``sharding``): a checkpoint's restore target."""
+  return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding),
+                      jax.eval_shape(lambda p: init_state(p, tx), params))
+
+
 def _pick_views(key, n_rows: int, allowed: jax.Array, k: int) -> jax.Array:
   """(n_rows, k) distinct view indices per row, drawn from ``allowed`` (Va,)."""
   scores = jax.random.uniform(key, (n_rows, allowed.shape[0]))
