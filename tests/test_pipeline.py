@@ -13,6 +13,7 @@ from dggn_jax.cli import main as dggn
 from dggn_jax.models import ModelConfig
 from dggn_jax.recipe import apply_override, builtin_recipes, changes_from_source, load_recipe, recipe_from_dict
 from dggn_jax.train.cli import configs_for
+from dggn_jax.train.datasets import render_size
 from dggn_jax.train.config import TrainConfig
 
 TINY = {
@@ -174,8 +175,9 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
     assert again[split]["views"] == ev["shape"][split]["views"]
   # `dggn train` on this workdir continues the pipeline's networks: the recipe's [model] and
   # training section (flags over them); without recipe.json, the standard model at the renders' size.
+  assert render_size(work) == 32  # read before the renders load, from one scene's file
   model, train = configs_for(_train_args("--workdir", str(work), "--stage", "outcome", "--model", "baseline",
-                                         "--steps", "9"), 32)
+                                         "--steps", "9"), render_size(work))
   assert model == pipe.model_config("baseline") and train == dataclasses.replace(pipe.recipe.baseline, steps=9)
   bare = tmp_path / "bare"  # labels alone, as `dggn label` leaves them
   bare.mkdir()

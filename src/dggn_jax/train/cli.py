@@ -93,12 +93,12 @@ def configs_for(args, image_size: int):
 
 
 def main(args) -> int:
-  from dggn_jax.train.datasets import load_stage_data
+  from dggn_jax.train.datasets import load_stage_data, render_size
   from dggn_jax.train.loop import train_stage
   if args.stage == "shape" and args.model != "dggn":
     raise ValueError("only DGGN has a shape network: use --model dggn with --stage shape")
-  data = load_stage_data(args.workdir, grasps=args.stage == "outcome")
-  model_cfg, cfg = configs_for(args, int(data.views.rgb.shape[2]))
+  # Settings and the shape checkpoint are checked before the renders load (minutes on a big workdir).
+  model_cfg, cfg = configs_for(args, render_size(args.workdir))
   init = None
   if args.stage == "outcome" and args.model == "dggn":
     shape_dir = run_dir(args.workdir, "dggn", "shape")
@@ -106,6 +106,7 @@ def main(args) -> int:
       raise FileNotFoundError(f"no pre-trained shape network in {shape_dir}; run "
                               f"`dggn train --workdir {args.workdir} --stage shape` first")
     init = load_params(shape_dir, model_cfg)
+  data = load_stage_data(args.workdir, grasps=args.stage == "outcome")
   directory = run_dir(args.workdir, args.model, args.stage)
   if args.no_resume and directory.exists():
     import shutil

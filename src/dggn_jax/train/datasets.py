@@ -46,6 +46,19 @@ def load_renders(workdir: str | Path, scene_ids: list[str]) -> tuple[SceneViews,
   return views, elevations
 
 
+def render_size(workdir: str | Path) -> int:
+  """Image size (px) of a workdir's renders, read from the first training scene's file alone."""
+  workdir = Path(workdir)
+  scenes = [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
+  if not scenes:
+    raise ValueError(f"no train or val scenes in {workdir / 'scenes.json'}")
+  path = workdir / "renders" / f"{scenes[0].scene_id}.npz"
+  if not path.exists():
+    raise FileNotFoundError(f"scene {scenes[0].scene_id} has no render at {path}; run `dggn render` first")
+  with np.load(path) as z:
+    return int(z["rgb"].shape[2])
+
+
 def load_grasps(workdir: str | Path, scene_ids: list[str], label_dir: str = "labels") -> Grasps:
   """All valid grasps of the given scenes; ``scene`` indexes into ``scene_ids``."""
   scene, action, label = [], [], []
