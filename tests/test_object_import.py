@@ -143,13 +143,64 @@ def test_name_clash_and_bad_arguments(object_set, tmp_path):
   before = _snapshot(object_set.root)
   with pytest.raises(ValueError, match="already used"):
     import_meshes(object_set.root, [path], "cup")
-  with pytest.raises(ValueError, match="category"):
-    import_meshes(object_set.root, [path], "vase", names=["x"])
+  for bad in ("Vase", "my vase", "", "all"):  # a category is lower-case and no table's total column
+    with pytest.raises(ValueError, match="category"):
+      import_meshes(object_set.root, [path], bad, names=["x"])
   with pytest.raises(ValueError, match="split"):
     import_meshes(object_set.root, [path], "cup", split="holdout", names=["x"])
   assert _snapshot(object_set.root) == before
   s = import_meshes(object_set.root, [path], "cup", replace=True)
   assert s.entry("cup_000").source["kind"] == "import" and len(s) == 2
+
+
+def test_a_category_of_ones_own(object_set, tmp_path):
+  """Meshes may bring a category of their own: it is kept, gets the generic physics, and tables
+  list it after the generated categories."""
+  from dggn_jax.evaluate import category_percent
+  from dggn_jax.objects.asset import category_order
+  box = trimesh.creation.box((0.04, 0.06, 0.12))
+  path = tmp_path / "drill.stl"
+  box.export(path)
+  s = import_meshes(object_set.root, [path], "power_drill")
+  a = s.asset("drill")
+  assert s.entry("drill").category == a.category == "power_drill" and s.names(category="power_drill") == ["drill"]
+  assert a.mass == pytest.approx(600.0 * 0.04 * 0.06 * 0.12, abs=1e-4) and a.friction == 0.6  # OTHER_PHYSICS
+  assert category_order(["power_drill", "all", "cup", "apple", "bottle", "cup"]) == ["bottle", "cup", "apple",
+                                                                                     "power_drill"]
+  row = category_percent(np.array([1.0, 0.0, 1.0, 1.0]), np.array(["power_drill", "cup", "cup", "apple"]))
+  assert list(row) == ["cup", "apple", "power_drill", "all"] and row["cup"] == 50.0 and row["all"] == 75.0
+
+
+def test_sheet_of_a_category_the_set_lacks_names_its_categories(object_set, tmp_path, capsys):
+  out = tmp_path / "sheet.png"
+  assert cli_main(["objects", "sheet", str(object_set.root), "--out", str(out), "--category", "vase"]) == 2
+  err = capsys.readouterr().err
+  assert "no objects of category 'vase'" in err and "(its categories: bottle, cup)" in err and not out.exists()
+
+
+def test_an_object_that_falls_over_is_refused_or_laid_on_its_stable_face(object_set, tmp_path):
+  """Every scene stands its object on its base, so an import must come to rest upright when dropped:
+  a box exported tipped onto an edge falls over (refused, with --rest stable named), --rest stable lays
+  it on its largest face; a capsule rolls either way (refused)."""
+  box = trimesh.creation.box((0.03, 0.08, 0.12))
+  box.apply_transform(trimesh.transformations.rotation_matrix(np.radians(35.0), [1.0, 0.0, 0.0]))
+  tipped = tmp_path / "tipped.stl"
+  box.export(tipped)
+  capsule = tmp_path / "capsule.stl"
+  trimesh.creation.capsule(height=0.08, radius=0.03, count=[16, 16]).export(capsule)
+  before = _snapshot(object_set.root)
+  with pytest.raises(ValueError, match="does not come to rest upright .*fell over.*--rest stable"):
+    import_meshes(object_set.root, [tipped], "cup")
+  with pytest.raises(ValueError, match="on its most stable face.*may roll"):
+    import_meshes(object_set.root, [capsule], "cup", rest="stable")
+  with pytest.raises(ValueError, match="rest must be one of base, stable"):
+    import_meshes(object_set.root, [tipped], "cup", rest="sideways")
+  assert _snapshot(object_set.root) == before
+  a = import_meshes(object_set.root, [tipped], "cup", rest="stable").asset("tipped")
+  # Lying on its 8 x 12 cm face (turned about z as trimesh's pose has it): 3 cm tall, half-diagonal radius.
+  assert np.ptp(a.visual_vertices[:, 2]) == pytest.approx(0.03, abs=1e-6)  # STL stores float32
+  assert a.params["radius"] == pytest.approx(np.hypot(0.04, 0.06), abs=1e-6)
+  assert a.params["rest"] == "stable"
 
 
 def test_coacd_path_uses_cache(object_set, tmp_path, monkeypatch):

@@ -87,6 +87,18 @@ def test_report_tables_bold_the_better_model():
   assert "**5.5**" in times
 
 
+def test_report_columns_are_the_categories_generated_first_then_a_users_own():
+  outcome = {m: {"15.0": {"drill": 55.0, "mug": 60.0, "bottle": 52.0, "all": 56.0}} for m in ("dggn", "baseline")}
+  assert "| method / category | bottle | mug | drill | all |" in report.outcome_markdown(outcome, [15.0], "T")
+  # A planning row also carries its counts and time: they are not category columns.
+  row = {"drill": 50.0, "cup": 25.0, "all": 40.0, "searches": 10, "mean_steps_to_success": 3.0, "seconds": 7.5}
+  base = {**row, "drill": 25.0}
+  md = report.planning_markdown({"cem": {"dggn": row, "baseline": base,
+                                         "relative_improvement": plan_eval.relative_improvement(row, base)}})
+  assert "| method / category | cup | drill | all | searches |" in md
+  assert set(plan_eval.relative_improvement(row, base)) == {"cup", "drill", "all"}
+
+
 def test_stage_times_add_up_over_resumed_and_interrupted_calls(tmp_path, monkeypatch):
   from dggn_jax import pipeline
   from dggn_jax.recipe import load_recipe

@@ -19,7 +19,7 @@ import numpy as np
 from dggn_jax import geometry, projector
 from dggn_jax.models import ModelConfig, preprocess_rgbd
 from dggn_jax.models.networks import apply
-from dggn_jax.objects.asset import CATEGORIES
+from dggn_jax.objects.asset import category_order
 from dggn_jax.train.steps import Grasps, SceneViews
 
 
@@ -56,7 +56,7 @@ def grouped_logits_fn(graphdef):
 def category_percent(values: np.ndarray, categories: np.ndarray) -> dict:
   """{category: 100 * mean of values over its rows, ..., "all": 100 * mean} (categories present)."""
   values, categories = np.asarray(values, np.float64), np.asarray(categories)
-  row = {c: float(100 * values[categories == c].mean()) for c in CATEGORIES if np.any(categories == c)}
+  row = {c: float(100 * values[categories == c].mean()) for c in category_order(categories.tolist())}
   row["all"] = float(100 * values.mean())
   return row
 
@@ -191,7 +191,7 @@ def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, v
 
 def markdown_table(rows: dict[str, dict], title: str, floor: float | None = 50.0) -> str:
   """A markdown table like the paper's: one row per method, a column per category and "all"."""
-  cols = [c for c in CATEGORIES if any(c in r for r in rows.values())] + ["all"]
+  cols = category_order(k for r in rows.values() for k in r) + ["all"]
   lines = [f"**{title}**", "", "| method | " + " | ".join(cols) + " |",
            "| --- |" + " --- |" * len(cols)]
   best = {c: max(r.get(c, -1) for r in rows.values()) for c in cols}

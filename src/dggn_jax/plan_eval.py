@@ -19,6 +19,7 @@ import numpy as np
 from dggn_jax import plan
 from dggn_jax.evaluate import category_percent, grouped_logits_fn
 from dggn_jax.models import preprocess_rgbd
+from dggn_jax.objects.asset import NOT_CATEGORIES
 from dggn_jax.train.steps import SceneViews
 
 
@@ -108,4 +109,4 @@ def success_table(result: plan.PlanResult, searches: Searches, scene_categories)
 def relative_improvement(ours: dict, base: dict) -> dict:
   """(ours - base) / base per column, in percent (the paper's 'relative improvement' row)."""
   return {c: (100.0 * (ours[c] - base[c]) / base[c] if base[c] > 0 else None)
-          for c in ours if c in base and c not in ("searches", "mean_steps_to_success")}
+          for c in ours if c in base and (c == "all" or c not in NOT_CATEGORIES)}

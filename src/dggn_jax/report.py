@@ -19,7 +19,7 @@ from dggn_jax.data.shards import iter_shards
 from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
-from dggn_jax.objects.asset import CATEGORIES
+from dggn_jax.objects.asset import category_order
 
 # The paper's figures, for the reader's side-by-side (Tables I-III, "all" column).
 PAPER = {"outcome": {"baseline": {15: 71.42, 45: 71.32, 30: 69.50, 60: 70.18},
@@ -34,8 +34,7 @@ def _fmt(v, digits: int = 2) -> str:
 
 def outcome_markdown(outcome: dict, elevations, caption: str) -> str:
   """Rows 'baseline CNN (el)' / 'DGGN (el)' per elevation; the better of each pair in bold."""
-  cols = [c for c in CATEGORIES if any(c in outcome[m].get(str(float(e)), outcome[m].get(float(e), {}))
-                                      for m in outcome for e in elevations)] + ["all"]
+  cols = category_order(k for m in outcome for e in elevations for k in _row(outcome[m], e)) + ["all"]
   lines = [f"**{caption}**", "", "| method / category | " + " | ".join(cols) + " |",
            "| --- |" + " ---: |" * len(cols)]
   for el in elevations:
@@ -59,7 +58,7 @@ def _row(table: dict, el) -> dict:
 def planning_markdown(tables: dict) -> str:
   out = []
   for planner, t in tables.items():
-    cols = [c for c in CATEGORIES if c in t["dggn"]] + ["all"]
+    cols = category_order(t["dggn"]) + ["all"]
     lines = [f"**Planning success (%) with {planner}, up to the recipe's max steps**", "",
              "| method / category | " + " | ".join(cols) + " | searches |",
              "| --- |" + " ---: |" * (len(cols) + 1)]
@@ -240,7 +239,7 @@ def figure_accuracy(evaluation: dict, path: Path) -> Path:
   chart = viz.line_chart(series, "outcome accuracy (all categories) by elevation", "elevation (deg)",
                          "accuracy %")
   first = _key(out["dggn"], els[0])
-  cats = [c for c in CATEGORIES if c in out["dggn"][first]]
+  cats = category_order(out["dggn"][first])
   bars = viz.bar_chart(cats + ["all"], {NAMES[m]: [out[m][_key(out[m], els[0])].get(c) for c in cats + ["all"]]
                                          for m in ("baseline", "dggn")},
                        f"accuracy by category at {els[0]:g} deg", "accuracy %", floor=50.0, ylim=(0, 100))
@@ -254,7 +253,7 @@ def _key(table: dict, el: float):
 def figure_planning_bars(planning: dict, path: Path) -> Path:
   charts = []
   for planner, t in planning["tables"].items():
-    cats = [c for c in CATEGORIES if c in t["dggn"]] + ["all"]
+    cats = category_order(t["dggn"]) + ["all"]
     charts.append(viz.bar_chart(cats, {NAMES[m]: [t[m].get(c) for c in cats] for m in ("baseline", "dggn")},
                                 f"planning success with {planner}", "success %", ylim=(0, 100)))
   return viz.save_png(_stack(charts), path)
@@ -401,7 +400,7 @@ def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
   if not stats:
     return []
   parts = []
-  for cat in (c for c in CATEGORIES if c in stats):  # object sets hold only these categories
+  for cat in category_order(stats):
     s = stats[cat]
     scenes = f"{s['scenes']} test scene{'s' if s['scenes'] != 1 else ''}"
     if s["seeds"] == 0:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from dggn_jax.objects.asset import CATEGORIES
+from dggn_jax.objects.asset import CATEGORIES, category_order
 
 
 def _generate(args) -> int:
@@ -50,6 +50,11 @@ def _sheet(args) -> int:
 
   s = ObjectSet.load(args.dir)
   names = s.names(split=args.split, category=args.category)
+  if not names and (args.split or args.category):
+    cats = ", ".join(category_order(e.category for e in s.entries)) or "none"
+    raise ValueError(f"no objects of {'category ' + repr(args.category) if args.category else 'any category'}"
+                     f"{' in split ' + repr(args.split) if args.split else ''} in {args.dir} "
+                     f"(its categories: {cats})")
   out = draw_contact_sheet(s, args.out, cell=args.cell, names=names, same_scale=args.same_scale,
                            show_collision=args.collision)
   print(f"wrote {out} ({len(names)} objects)")
@@ -63,7 +68,7 @@ def _import(args) -> int:
   if names and len(args.paths) != 1:
     raise ValueError("--name works with a single PATH")
   s = import_meshes(args.set, args.paths, args.category, split=args.split, scale=args.scale, up=args.up,
-                    names=names, mass=args.mass, coacd=args.coacd, replace=args.replace)
+                    names=names, mass=args.mass, coacd=args.coacd, replace=args.replace, rest=args.rest)
   for e in s.entries[-len(args.paths):]:
     print(f"added {e.name}: {e.category}/{e.split}, {e.num_pieces} pieces ({e.source.get('decomposition')}), "
           f"max {e.max_piece_vertices} vertices, {e.mass:.3f} kg")
@@ -110,7 +115,7 @@ def register(subparsers) -> argparse.ArgumentParser:
   sh.add_argument("--out", required=True, metavar="PNG")
   sh.add_argument("--cell", type=int, default=160, help="pixels per object (default 160)")
   sh.add_argument("--split", choices=["train", "val", "test"], default=None, help="only this split")
-  sh.add_argument("--category", choices=CATEGORIES, default=None, help="only this category")
+  sh.add_argument("--category", default=None, help="only this category")
   sh.add_argument("--same-scale", action="store_true", help="one scale for all objects (true relative sizes)")
   sh.add_argument("--collision", action="store_true", help="draw the convex collision pieces instead")
   sh.set_defaults(func=_sheet)
@@ -124,12 +129,18 @@ def register(subparsers) -> argparse.ArgumentParser:
                       "--coacd). A bad file leaves the set unchanged.")
   im.add_argument("paths", nargs="+", metavar="PATH")
   im.add_argument("--set", required=True, metavar="DIR", help="the object set to add to")
-  im.add_argument("--category", required=True, choices=CATEGORIES)
+  im.add_argument("--category", required=True,
+                  help=f"one of the generated categories ({', '.join(CATEGORIES)}) or your own name, "
+                       "e.g. drill (1-32 lower-case letters, digits, '_'); tables group by it")
   im.add_argument("--split", choices=["train", "val", "test"], default="test", help="default test")
   im.add_argument("--scale", type=float, default=None, help="multiply coordinates (0.001 for mm, 0.01 for cm)")
   im.add_argument("--up", choices=["z", "y"], default="z", help="the file's up axis (default z)")
+  im.add_argument("--rest", choices=["base", "stable"], default="base",
+                  help="base: the object stands as the file has it (after --up); stable: turn it onto its "
+                       "most probable stable face (for a mesh exported lying or tilted). Either way it must "
+                       "come to rest upright when dropped on the table, or the import is refused")
   im.add_argument("--name", default=None, help="object name (single PATH; default: file name)")
-  im.add_argument("--mass", type=float, default=None, help="kg (default: category density x volume)")
+  im.add_argument("--mass", type=float, default=None, help="kg (default: the category's density x volume, clipped; a category of your own: 600 kg/m^3, 0.1-0.6 kg)")
   im.add_argument("--coacd", action="store_true", help="decompose with CoACD (pip install 'dggn_jax[coacd]')")
   im.add_argument("--replace", action="store_true", help="replace an object of the same name")
   im.set_defaults(func=_import)

@@ -40,6 +40,10 @@ CATEGORY_PHYSICS = {
     "sugarbowl": (450.0, (0.15, 0.45), 0.6),
     "teapot": (280.0, (0.30, 0.60), 0.6),
 }
+# An imported mesh of a category of the user's own (no generator): a mostly solid plastic or wooden
+# object (600 kg/m^3), clipped to the standard set's overall 0.1-0.6 kg (what the hand can lift);
+# friction as the ceramics. `dggn objects import --mass` sets the mass instead.
+OTHER_PHYSICS = (600.0, (0.10, 0.60), 0.6)
 
 PALETTE = {
     "bottle": [(0.20, 0.55, 0.30), (0.35, 0.20, 0.10), (0.25, 0.45, 0.75), (0.85, 0.85, 0.80)],
@@ -50,6 +54,7 @@ PALETTE = {
     "sugarbowl": [(0.92, 0.90, 0.85), (0.55, 0.70, 0.80), (0.75, 0.55, 0.65), (0.50, 0.65, 0.45)],
     "teapot": [(0.55, 0.30, 0.20), (0.85, 0.85, 0.80), (0.30, 0.40, 0.55), (0.30, 0.50, 0.45)],
 }
+OTHER_PALETTE = [(0.60, 0.60, 0.62)]
 
 # Largest distance of any object point from the z axis: the grid is +-0.18 m and scenes jitter the
 # placement by ~3 cm, so 0.145 m keeps every object inside.

@@ -4,8 +4,11 @@ Each file goes through: read (scene geometry merged into one mesh, transforms ap
 (non-empty, finite, plausible size: a mesh over 2 m across is almost surely in millimetres, so we
 stop and ask for ``scale``) -> optional y-up to z-up turn -> scale -> repair (merge duplicate
 vertices, drop degenerate / duplicate faces, fix winding and outward normals, fill small holes) ->
-must then be watertight with positive volume -> re-centre (bounding-box centre on the z axis, base
-at z = 0) -> must fit the world grid -> collision pieces -> ``ObjectAsset`` added to the set.
+must then be watertight with positive volume -> optionally turned onto its most probable stable
+face (``rest="stable"``) -> re-centre (bounding-box centre on the z axis, base at z = 0) -> must fit
+the world grid -> collision pieces -> must come to rest upright when dropped on the table, as every
+scene stands its object (``scenes.sample_scene``, the render stage's own test; a capsule on its end
+falls over) -> ``ObjectAsset`` added to the set.
 
 Collision pieces, default (no extra dependency): the hull, reduced to <= 32 vertices, when the mesh
 fills >= 90% of its hull; otherwise the voxel split of ``decompose.py``. With ``coacd=True`` the
@@ -26,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from dggn_jax.io import atomic_write_npz
-from dggn_jax.objects.asset import CATEGORIES, ObjectAsset
+from dggn_jax.objects.asset import ObjectAsset, check_category
 from dggn_jax.objects.decompose import convex_or_voxel_pieces
-from dggn_jax.objects.generators import CATEGORY_PHYSICS, MAX_RADIUS, PALETTE
+from dggn_jax.objects.generators import CATEGORY_PHYSICS, MAX_RADIUS, OTHER_PALETTE, OTHER_PHYSICS, PALETTE
 from dggn_jax.objects.meshing import signed_volume
 from dggn_jax.objects.pieces import MAX_PIECE_VERTICES, simplify_hull
 from dggn_jax.objects.sets import SPLITS, ObjectSet, check_name
@@ -84,12 +87,28 @@ def _repair(v: np.ndarray, f: np.ndarray, where: str):
   return np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32)
 
 
-def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str = "z") -> tuple[np.ndarray, np.ndarray, dict]:
-  """Read, check, scale, repair and re-centre one mesh file; returns (vertices, faces, report)."""
+RESTS = ("base", "stable")
+
+
+def _stable_face_down(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+  """``v`` turned onto the mesh's most probable stable face (trimesh's quasi-static estimate from
+  the hull and the centre of mass; deterministic, ties to the first)."""
+  import trimesh
+  transforms, probs = trimesh.poses.compute_stable_poses(trimesh.Trimesh(v, f, process=False))
+  return v @ np.asarray(transforms[int(np.argmax(probs))])[:3, :3].T
+
+
+def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str = "z",
+                 rest: str = "base") -> tuple[np.ndarray, np.ndarray, dict]:
+  """Read, check, scale, repair and re-centre one mesh file; returns (vertices, faces, report).
+  ``rest``: "base" keeps the file's orientation (after ``up``); "stable" turns the mesh onto its
+  most probable stable face."""
   path = Path(path)
-  v, f = _read(path)
   if up not in ("z", "y"):
     raise ValueError(f"up must be 'z' or 'y', got {up!r}")
+  if rest not in RESTS:
+    raise ValueError(f"rest must be one of {', '.join(RESTS)}, got {rest!r}")
+  v, f = _read(path)
   if up == "y":
     v = v @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # (x, y, z) -> (x, -z, y)
   extent = float(np.ptp(v, axis=0).max())
@@ -109,6 +128,8 @@ def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str
     raise ValueError(f"{path}: after scale {scale:g} the mesh is {extent:.3g} m across; everyday objects "
                      "are 0.01-0.3 m: check --scale")
   v, f = _repair(v, f, str(path))
+  if rest == "stable":
+    v = _stable_face_down(v, f)
   lo, hi = v.min(0), v.max(0)
   v = v - np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]])
   radius = float(np.linalg.norm(v[:, :2], axis=1).max())
@@ -118,7 +139,26 @@ def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str
     raise ValueError(f"{path}: {2 * radius:.3f} m wide / {height:.3f} m tall does not fit the world grid "
                      f"(radius <= {MAX_RADIUS} m, height <= {MAX_HEIGHT} m); pass --scale {scale * fit * 0.95:.4g} "
                      "or smaller")
-  return v, f, {"file": path.name, "scale": float(scale), "up": up, "radius": radius, "height": height}
+  return v, f, {"file": path.name, "scale": float(scale), "up": up, "rest": rest, "radius": radius,
+                "height": height}
+
+
+def check_rests_upright(asset: ObjectAsset, path: Path, rest: str) -> None:
+  """Raise ValueError unless ``asset`` comes to rest upright when dropped on the table, the test every
+  scene of the render stage applies (``scenes.sample_scene``): an object that falls over is refused
+  here, with advice, rather than failing the render stage later."""
+  from dggn_jax.scenes import sample_scene
+  try:
+    sample_scene(asset, np.random.default_rng(0))
+  except ValueError as e:
+    why = str(e).split(": ", 1)[-1]
+    if rest == "base":
+      raise ValueError(f"{path}: dropped on the table standing as the file has it, the object does not come "
+                       f"to rest upright ({why}); every scene stands its object on its base: pass --rest stable "
+                       "to turn it onto its most stable face, or re-orient the file (or --up y)") from None
+    raise ValueError(f"{path}: dropped on the table on its most stable face, the object does not come to rest "
+                     f"upright ({why}): it may roll (a sphere, a capsule) or balance on an edge; give it a flat "
+                     "face to stand on") from None
 
 
 def _mesh_hash(v: np.ndarray, f: np.ndarray, settings: str) -> str:
@@ -160,18 +200,18 @@ def default_name(path: str | os.PathLike) -> str:
 def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: str = "test",
                   scale: float | None = None, up: str = "z", names: list[str] | None = None,
                   mass: float | None = None, coacd: bool = False, replace: bool = False,
-                  max_pieces: int = 24) -> ObjectSet:
+                  max_pieces: int = 24, rest: str = "base") -> ObjectSet:
   """Add mesh files to the set at ``set_dir`` as objects of ``category`` in ``split``.
 
   scale: multiply coordinates by this (0.001 for mm files); None accepts files already in metres.
   mass: kg; default = the category's effective density x volume, clipped (see generators).
+  rest: "base" (as the file stands, after ``up``) or "stable" (turned onto its most stable face).
   Returns the updated set. Raises ValueError (set untouched) for any unusable file.
   """
   paths = [Path(p) for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths)]
   if not paths:
     raise ValueError("no mesh files given")
-  if category not in CATEGORIES:
-    raise ValueError(f"category must be one of {', '.join(CATEGORIES)}, got {category!r}")
+  check_category(category)
   if split not in SPLITS:
     raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
   if names is not None and len(names) != len(paths):
@@ -184,10 +224,10 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
   if clashes:
     raise ValueError(f"object names already used in {set_dir} or repeated: {clashes}; pass names / --name "
                      "or --replace")
-  density, (m_lo, m_hi), friction = CATEGORY_PHYSICS[category]
+  density, (m_lo, m_hi), friction = CATEGORY_PHYSICS.get(category, OTHER_PHYSICS)
   prepared = []
   for p, name in zip(paths, names):
-    v, f, report = prepare_mesh(p, scale=scale, up=up)
+    v, f, report = prepare_mesh(p, scale=scale, up=up, rest=rest)
     volume = signed_volume(v, f)
     if coacd:
       pieces, method = coacd_pieces(v, f, object_set.root / "cache" / "coacd", max_pieces=max_pieces), "coacd"
@@ -196,10 +236,11 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     m = float(mass) if mass is not None else float(np.clip(density * volume, m_lo, m_hi))
     sha = hashlib.sha256(p.read_bytes()).hexdigest()
     asset = ObjectAsset(name=name, category=category, visual_vertices=v, visual_faces=f, pieces=tuple(pieces),
-                        mass=round(m, 4), friction=friction, rgba=(*PALETTE[category][0], 1.0),
+                        mass=round(m, 4), friction=friction, rgba=(*PALETTE.get(category, OTHER_PALETTE)[0], 1.0),
                         params={**report, "volume": volume, "decomposition": method})
+    check_rests_upright(asset, p, rest)
     prepared.append((asset, {"kind": "import", "file": p.name, "file_sha256": sha, "scale": report["scale"],
-                             "up": up, "decomposition": method}))
+                             "up": up, "rest": rest, "decomposition": method}))
   for asset, source in prepared:
     object_set = object_set.add(asset, split=split, source=source, replace=replace)
   return object_set

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from dggn_jax.io import atomic_write_json, read_json
-from dggn_jax.objects.asset import CATEGORIES, ObjectAsset
+from dggn_jax.objects.asset import CATEGORIES, ObjectAsset, check_category
 from dggn_jax.objects.generators import GENERATOR_VERSION, generate_object
 
 MANIFEST = "manifest.json"
@@ -147,8 +147,8 @@ class ObjectSet:
     """Object names in manifest order, optionally only one split and/or category."""
     if split is not None and split not in SPLITS:
       raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    if category is not None and category not in CATEGORIES:
-      raise ValueError(f"category must be one of {CATEGORIES}, got {category!r}")
+    if category is not None:
+      check_category(category)
     return [e.name for e in self.entries
             if (split is None or e.split == split) and (category is None or e.category == category)]
 
@@ -169,8 +169,7 @@ class ObjectSet:
     check_name(asset.name)
     if split not in SPLITS:
       raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    if asset.category not in CATEGORIES:
-      raise ValueError(f"category must be one of {CATEGORIES}, got {asset.category!r}")
+    check_category(asset.category)
     if asset.name in self._by_name and not replace:
       raise FileExistsError(f"the set at {self.root} already has an object named {asset.name!r}; "
                             "choose another name or pass replace=True (--replace)")
