@@ -171,6 +171,29 @@ def test_a_category_of_ones_own(object_set, tmp_path):
   assert list(row) == ["cup", "apple", "power_drill", "all"] and row["cup"] == 50.0 and row["all"] == 75.0
 
 
+def test_import_into_a_new_directory_makes_a_set_of_ones_own(tmp_path, capsys):
+  box = trimesh.creation.box((0.05, 0.07, 0.10))
+  good, bad = tmp_path / "carton.stl", tmp_path / "notes.txt"
+  box.export(good)
+  bad.write_text("not a mesh")
+  target = tmp_path / "mine"
+  with pytest.raises(ValueError):
+    import_meshes(target, [good, bad], "soap_box")
+  assert not target.exists()  # a bad file leaves no half-made set behind
+  assert cli_main(["objects", "import", str(good), "--set", str(target), "--category", "soap_box"]) == 0
+  out = capsys.readouterr().out
+  assert "created the object set 'mine'" in out and "no train objects yet" in out
+  s = ObjectSet.load(target)
+  assert s.names() == ["carton"] and s.manifest["counts"]["test"] == 1 and s.manifest["per_category"] == {}
+  s = import_meshes(target, [good], "soap_box", names=["carton_b"], split="train")
+  assert [e.split for e in s.entries] == ["test", "train"]
+  other = tmp_path / "other"
+  other.mkdir()
+  (other / "readme.md").write_text("my notes")
+  with pytest.raises(FileNotFoundError, match="not an object set"):  # a directory of other files is no set
+    import_meshes(other, [good], "soap_box")
+
+
 def test_sheet_of_a_category_the_set_lacks_names_its_categories(object_set, tmp_path, capsys):
   out = tmp_path / "sheet.png"
   assert cli_main(["objects", "sheet", str(object_set.root), "--out", str(out), "--category", "vase"]) == 2

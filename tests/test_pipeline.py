@@ -252,3 +252,21 @@ def test_report_says_why_a_category_is_not_in_the_tables():
           "50 failures (1,600 perturbed grasps simulated)") in text
   assert text.index("plate") < text.index("teapot")  # the paper's category order
   assert absent_categories_markdown(metas[2:3], {"cup": 300}) == []
+
+
+def test_an_object_set_without_a_split_is_refused_before_rendering(tmp_path):
+  """A set of one's own meshes must have train, val and test objects; the objects stage says which is
+  missing (and how to add it) instead of the training stage failing after rendering and labelling."""
+  import trimesh
+  from dggn_jax.objects.importer import import_meshes
+  mesh = tmp_path / "carton.stl"
+  trimesh.creation.box((0.05, 0.07, 0.10)).export(mesh)
+  own = tmp_path / "own"
+  import_meshes(own, [mesh], "soap_box", split="train")
+  import_meshes(own, [mesh], "soap_box", names=["carton_test"])
+  recipe = recipe_from_dict({"name": "own", "objects": {"path": str(own)}}, "own")
+  pipe = pipeline.Pipeline(recipe, tmp_path / "work", progress=False)
+  with pytest.raises(ValueError, match=r"has no val objects: .*--split val"):
+    pipe.run(["objects"])
+  import_meshes(own, [mesh], "soap_box", names=["carton_val"], split="val")
+  assert pipe.stage_objects() == {"objects": 3, "generated": False}

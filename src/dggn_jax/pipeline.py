@@ -112,6 +112,11 @@ class Pipeline:
       objset = ObjectSet.load(out)
       if not self.recipe.objects.path and objset.name != self.recipe.objects.set:
         raise ValueError(f"{out} holds the set {objset.name!r}, the recipe wants {self.recipe.objects.set!r}")
+      missing = [s for s in ("train", "val", "test") if not objset.names(split=s)]
+      if missing:  # found now, not after the minutes of rendering and labelling before training
+        raise ValueError(f"the object set at {out} has no {' and no '.join(missing)} objects: the pipeline "
+                         "trains on the train split, validates on val and evaluates on test; add some with "
+                         f"`dggn objects import FILE... --set {out} --category C --split {missing[0]}`")
       return {"objects": len(objset), "generated": False}
     objset = generate_standard_set(self.recipe.objects.set, out, self.recipe.objects.seed,
                                    progress=self.progress)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from dggn_jax.objects.asset import CATEGORIES, category_order
 
@@ -67,11 +68,19 @@ def _import(args) -> int:
   names = [args.name] if args.name else None
   if names and len(args.paths) != 1:
     raise ValueError("--name works with a single PATH")
+  from dggn_jax.objects.sets import can_create
+  new = can_create(Path(args.set))
   s = import_meshes(args.set, args.paths, args.category, split=args.split, scale=args.scale, up=args.up,
                     names=names, mass=args.mass, coacd=args.coacd, replace=args.replace, rest=args.rest)
+  if new:
+    print(f"created the object set {s.name!r} at {s.root}")
   for e in s.entries[-len(args.paths):]:
     print(f"added {e.name}: {e.category}/{e.split}, {e.num_pieces} pieces ({e.source.get('decomposition')}), "
           f"max {e.max_piece_vertices} vertices, {e.mass:.3f} kg")
+  missing = [sp for sp in ("train", "test") if not s.names(split=sp)]
+  if missing:
+    print(f"note: the set has no {' and no '.join(missing)} objects yet; the pipeline trains on the train "
+          "split and evaluates on the test split (import more with --split, or into a generated set)")
   return 0
 
 
@@ -128,7 +137,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                       "convex collision pieces: its hull if nearly convex, else a voxel split (or CoACD with "
                       "--coacd). A bad file leaves the set unchanged.")
   im.add_argument("paths", nargs="+", metavar="PATH")
-  im.add_argument("--set", required=True, metavar="DIR", help="the object set to add to")
+  im.add_argument("--set", required=True, metavar="DIR",
+                  help="the object set to add to; a directory that does not exist yet becomes a new set")
   im.add_argument("--category", required=True,
                   help=f"one of the generated categories ({', '.join(CATEGORIES)}) or your own name, "
                        "e.g. drill (1-32 lower-case letters, digits, '_'); tables group by it")

@@ -34,7 +34,7 @@ from dggn_jax.objects.decompose import convex_or_voxel_pieces
 from dggn_jax.objects.generators import CATEGORY_PHYSICS, MAX_RADIUS, OTHER_PALETTE, OTHER_PHYSICS, PALETTE
 from dggn_jax.objects.meshing import signed_volume
 from dggn_jax.objects.pieces import MAX_PIECE_VERTICES, simplify_hull
-from dggn_jax.objects.sets import SPLITS, ObjectSet, check_name
+from dggn_jax.objects.sets import SPLITS, ObjectSet, can_create, check_name
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 MAX_EXTENT_UNSCALED = 2.0  # metres; beyond this the file is probably in mm or cm
@@ -201,7 +201,8 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
                   scale: float | None = None, up: str = "z", names: list[str] | None = None,
                   mass: float | None = None, coacd: bool = False, replace: bool = False,
                   max_pieces: int = 24, rest: str = "base") -> ObjectSet:
-  """Add mesh files to the set at ``set_dir`` as objects of ``category`` in ``split``.
+  """Add mesh files to the set at ``set_dir`` as objects of ``category`` in ``split``; a directory
+  that does not exist yet becomes a new set of these objects alone.
 
   scale: multiply coordinates by this (0.001 for mm files); None accepts files already in metres.
   mass: kg; default = the category's effective density x volume, clipped (see generators).
@@ -218,9 +219,10 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     raise ValueError(f"got {len(names)} names for {len(paths)} files")
   if mass is not None and not (np.isfinite(mass) and mass > 0):
     raise ValueError(f"mass must be a positive number of kg, got {mass}")
-  object_set = ObjectSet.load(set_dir)
+  new_set = can_create(Path(set_dir))  # made once every file has passed, so a bad file leaves no set
+  existing = [] if new_set else ObjectSet.load(set_dir).names()
   names = [check_name(n) for n in names] if names is not None else [default_name(p) for p in paths]
-  clashes = sorted({n for n in names if names.count(n) > 1} | ({n for n in names} & set(object_set.names()) if not replace else set()))
+  clashes = sorted({n for n in names if names.count(n) > 1} | ({n for n in names} & set(existing) if not replace else set()))
   if clashes:
     raise ValueError(f"object names already used in {set_dir} or repeated: {clashes}; pass names / --name "
                      "or --replace")
@@ -230,7 +232,7 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     v, f, report = prepare_mesh(p, scale=scale, up=up, rest=rest)
     volume = signed_volume(v, f)
     if coacd:
-      pieces, method = coacd_pieces(v, f, object_set.root / "cache" / "coacd", max_pieces=max_pieces), "coacd"
+      pieces, method = coacd_pieces(v, f, Path(set_dir) / "cache" / "coacd", max_pieces=max_pieces), "coacd"
     else:
       pieces, method = convex_or_voxel_pieces(v, f, volume, max_pieces=max_pieces)
     m = float(mass) if mass is not None else float(np.clip(density * volume, m_lo, m_hi))
@@ -241,6 +243,7 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     check_rests_upright(asset, p, rest)
     prepared.append((asset, {"kind": "import", "file": p.name, "file_sha256": sha, "scale": report["scale"],
                              "up": up, "rest": rest, "decomposition": method}))
+  object_set = ObjectSet.create(set_dir) if new_set else ObjectSet.load(set_dir)
   for asset, source in prepared:
     object_set = object_set.add(asset, split=split, source=source, replace=replace)
   return object_set

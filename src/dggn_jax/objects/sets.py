@@ -122,13 +122,30 @@ class ObjectSet:
     path = root / MANIFEST
     if not path.exists():
       raise FileNotFoundError(f"{root} is not an object set (no {MANIFEST}); create one with "
-                              "`dggn objects generate --out DIR`")
+                              "`dggn objects generate --out DIR`, or of your own meshes with "
+                              "`dggn objects import FILE... --set NEW_DIR --category C`")
     manifest = read_json(path)
     if manifest.get("format") != FORMAT:
       raise ValueError(f"{path} is not a dggn object-set manifest (format={manifest.get('format')!r})")
     if manifest.get("format_version", 0) > FORMAT_VERSION:
       raise ValueError(f"{path} has format_version {manifest['format_version']}, newer than this code "
                        f"({FORMAT_VERSION}); update dggn_jax")
+    return cls(root, manifest)
+
+  @classmethod
+  def create(cls, root: str | os.PathLike, name: str | None = None) -> "ObjectSet":
+    """A new, empty set at ``root`` (a directory that does not exist yet, or holds nothing but an
+    import cache), for meshes of one's own (``dggn objects import``)."""
+    root = Path(root)
+    if not can_create(root):
+      raise FileExistsError(f"{root} already holds an object set or other files; give a new directory")
+    if name is None:
+      name = root.name if NAME_RE.match(root.name) else "imported"
+    header = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": check_name(name), "seed": None,
+              "generator_version": GENERATOR_VERSION, "per_category": {}, "split_fractions": SPLIT_FRACTIONS}
+    manifest = _manifest(header, [], root)
+    root.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(root / MANIFEST, manifest)
     return cls(root, manifest)
 
   @property
@@ -186,6 +203,12 @@ class ObjectSet:
         path.unlink(missing_ok=True)
       raise
     return ObjectSet(self.root, manifest)
+
+
+def can_create(root: Path) -> bool:
+  """Whether ``ObjectSet.create`` may make a set at ``root``: absent, or holding only an import cache."""
+  root = Path(root)
+  return not root.exists() or (root.is_dir() and all(p.name == "cache" for p in root.iterdir()))
 
 
 def _manifest(base: dict, entries: list[Entry], root: Path) -> dict:

@@ -58,12 +58,15 @@ def _sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
   if cfg.stage == "shape":
     scenes = jnp.asarray(data.train_scenes if split == "train" else data.val_scenes, jnp.int32)
     if scenes.shape[0] == 0:
-      raise ValueError(f"no {split} scenes to train the shape network on")
+      raise ValueError(f"no {split} scenes to {'train' if split == 'train' else 'validate'} the shape network "
+                       f"on: the object set has no {split} objects (`dggn objects list` shows the splits; "
+                       f"`dggn objects import ... --split {split}` adds some)")
     return lambda key, views_data: steps.sample_shape_batch(key, views_data, scenes, views, batch,
                                                             cfg.views_per_scene)
   grasps = data.train_grasps if split == "train" else data.val_grasps
   if grasps is None or grasps.label.shape[0] == 0:
-    raise ValueError(f"no {split} grasps to train the outcome network on")
+    raise ValueError(f"no {split} grasps to {'train' if split == 'train' else 'validate'} the outcome network "
+                     f"on: label the {split} scenes (`dggn label`), or the object set has no {split} objects")
   return lambda key, views_data: steps.sample_outcome_batch(key, views_data, grasps, views, batch,
                                                             cfg.balanced_batches)
 
