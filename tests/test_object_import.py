@@ -143,7 +143,7 @@ def test_name_clash_and_bad_arguments(object_set, tmp_path):
   before = _snapshot(object_set.root)
   with pytest.raises(ValueError, match="already used"):
     import_meshes(object_set.root, [path], "cup")
-  for bad in ("Vase", "my vase", "", "all"):  # a category is lower-case and no table's total column
+  for bad in ("Vase", "my vase", "", "all", "vase\n"):  # lower-case, no table's total column
     with pytest.raises(ValueError, match="category"):
       import_meshes(object_set.root, [path], bad, names=["x"])
   with pytest.raises(ValueError, match="split"):
@@ -177,12 +177,12 @@ def test_import_into_a_new_directory_makes_a_set_of_ones_own(tmp_path, capsys):
   box.export(good)
   bad.write_text("not a mesh")
   target = tmp_path / "mine"
-  with pytest.raises(ValueError):
+  with pytest.raises(ValueError, match="notes.txt"):
     import_meshes(target, [good, bad], "soap_box")
   assert not target.exists()  # a bad file leaves no half-made set behind
   assert cli_main(["objects", "import", str(good), "--set", str(target), "--category", "soap_box"]) == 0
   out = capsys.readouterr().out
-  assert "created the object set 'mine'" in out and "no train objects yet" in out
+  assert "created the object set 'mine'" in out and "no train and no val objects yet" in out
   s = ObjectSet.load(target)
   assert s.names() == ["carton"] and s.manifest["counts"]["test"] == 1 and s.manifest["per_category"] == {}
   s = import_meshes(target, [good], "soap_box", names=["carton_b"], split="train")
@@ -216,6 +216,10 @@ def test_an_object_that_falls_over_is_refused_or_laid_on_its_stable_face(object_
     import_meshes(object_set.root, [tipped], "cup")
   with pytest.raises(ValueError, match="on its most stable face.*may roll"):
     import_meshes(object_set.root, [capsule], "cup", rest="stable")
+  tall = tmp_path / "tall.stl"  # within the importer's size limit, but dropped it starts above the grid
+  trimesh.creation.cylinder(radius=0.03, height=0.358, sections=16).export(tall)
+  with pytest.raises(ValueError, match="leaves the scenes' world grid .*start pose outside the grid.*--scale"):
+    import_meshes(object_set.root, [tall], "bottle")
   with pytest.raises(ValueError, match="rest must be one of base, stable"):
     import_meshes(object_set.root, [tipped], "cup", rest="sideways")
   assert _snapshot(object_set.root) == before

@@ -137,11 +137,24 @@ def settle(asset: ObjectAsset, pose: ObjectPose, config: SettleConfig = SettleCo
   return final, step, calm >= config.rest_steps
 
 
+class NoStableScene(ValueError):
+  """``sample_scene`` found no resting pose; ``reasons`` says why the drops failed."""
+
+  def __init__(self, message: str, reasons: list[str]):
+    super().__init__(message)
+    self.reasons = reasons
+
+
+# Reasons of a failed drop that are about the object's size, not its balance.
+GRID_REASONS = ("start pose outside the grid", "came to rest outside the grid")
+
+
 def sample_scene(asset: ObjectAsset, rng: np.random.Generator, *, grid: VoxelGrid = DEFAULT_GRID,
                  config: SettleConfig = SettleConfig()) -> tuple[ObjectPose, int]:
   """A resting pose (and its settle steps) of ``asset``: random yaw and xy, dropped, at rest, upright.
 
-  Raises ValueError if ``config.max_tries`` drops all fell over, never settled or left the grid.
+  Raises NoStableScene (a ValueError) if ``config.max_tries`` drops all fell over, never settled or
+  left the grid.
   """
   reasons = []
   for _ in range(config.max_tries):
@@ -164,8 +177,8 @@ def sample_scene(asset: ObjectAsset, rng: np.random.Generator, *, grid: VoxelGri
       reasons.append("came to rest outside the grid")
     else:
       return pose, steps
-  raise ValueError(f"object {asset.name!r}: no stable scene in {config.max_tries} drops: "
-                   f"{sorted(set(reasons))}")
+  raise NoStableScene(f"object {asset.name!r}: no stable scene in {config.max_tries} drops: "
+                      f"{sorted(set(reasons))}", sorted(set(reasons)))
 
 
 def scene_rng(seed: int, object_name: str) -> np.random.Generator:

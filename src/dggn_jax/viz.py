@@ -146,7 +146,7 @@ def bar_chart(groups: list[str], series: dict[str, list[float]], title: str = ""
   gw = (box[2] - box[0]) / max(n, 1)
   bw = 0.8 * gw / k
   for g, name in enumerate(groups):
-    draw.text((box[0] + g * gw + 2, box[3] + 4), name[:10], fill="black")
+    draw.text((box[0] + g * gw + 2, box[3] + 4), name[:max(4, int(gw // 6))], fill="black")  # ~6 px a char
   for j, (label, vs) in enumerate(series.items()):
     c = PALETTE[j % len(PALETTE)]
     for g, v in enumerate(vs):

@@ -20,14 +20,14 @@ from dggn_jax.io import atomic_write_npz
 # The generated categories. A user's imported meshes may name others ("drill", "toy_car"): a category
 # is a label that evaluation and planning tables group by, so any short lower-case name will do.
 CATEGORIES = ("bottle", "bowl", "cup", "plate", "mug", "sugarbowl", "teapot")
-_CATEGORY_RE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_CATEGORY_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")
 # Keys of a results-table row beside its categories (the overall figure; planning's counts and time).
 NOT_CATEGORIES = ("all", "searches", "mean_steps_to_success", "seconds")
 
 
 def check_category(name: str) -> str:
   """``name`` if it is a usable category: one of CATEGORIES or 1-32 lower-case letters, digits, '_'."""
-  if not isinstance(name, str) or not _CATEGORY_RE.match(name) or name in NOT_CATEGORIES:
+  if not isinstance(name, str) or not _CATEGORY_RE.fullmatch(name) or name in NOT_CATEGORIES:
     raise ValueError(f"category {name!r} must be 1-32 lower-case letters, digits or '_', starting with a "
                      f"letter, and not one of {', '.join(NOT_CATEGORIES)} (a generated category: "
                      f"{', '.join(CATEGORIES)}; or your own, e.g. 'drill')")

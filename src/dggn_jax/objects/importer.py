@@ -143,19 +143,29 @@ def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str
                 "height": height}
 
 
-def check_rests_upright(asset: ObjectAsset, path: Path, rest: str) -> None:
-  """Raise ValueError unless ``asset`` comes to rest upright when dropped on the table, the test every
-  scene of the render stage applies (``scenes.sample_scene``): an object that falls over is refused
-  here, with advice, rather than failing the render stage later."""
-  from dggn_jax.scenes import sample_scene
+IMPORT_SCENES = 3  # scenes drawn at import, each up to SettleConfig.max_tries drops, all of which must rest
+
+
+def check_rests_upright(asset: ObjectAsset, path: Path, rest: str, up: str = "z") -> None:
+  """Raise ValueError unless ``asset`` comes to rest upright when dropped on the table, by the test
+  every scene of the render stage applies (``scenes.sample_scene``), for IMPORT_SCENES scenes: an
+  object that falls over (or does not fit) is refused here, with advice, rather than failing the
+  render stage later. (A marginal object may still fail a later scene's 20 drops.)"""
+  from dggn_jax.scenes import GRID_REASONS, NoStableScene, sample_scene
+  rng = np.random.default_rng(0)
   try:
-    sample_scene(asset, np.random.default_rng(0))
-  except ValueError as e:
-    why = str(e).split(": ", 1)[-1]
+    for _ in range(IMPORT_SCENES):
+      sample_scene(asset, rng)
+  except NoStableScene as e:
+    why = "; ".join(e.reasons)
+    if all(r in GRID_REASONS for r in e.reasons):
+      raise ValueError(f"{path}: dropped on the table the object leaves the scenes' world grid ({why}); "
+                       "make it smaller with --scale") from None
     if rest == "base":
+      turn = "re-orient the file" + (" (or --up y for a y-up file)" if up == "z" else "")
       raise ValueError(f"{path}: dropped on the table standing as the file has it, the object does not come "
                        f"to rest upright ({why}); every scene stands its object on its base: pass --rest stable "
-                       "to turn it onto its most stable face, or re-orient the file (or --up y)") from None
+                       f"to turn it onto its most stable face, or {turn}") from None
     raise ValueError(f"{path}: dropped on the table on its most stable face, the object does not come to rest "
                      f"upright ({why}): it may roll (a sphere, a capsule) or balance on an edge; give it a flat "
                      "face to stand on") from None
@@ -240,7 +250,7 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     asset = ObjectAsset(name=name, category=category, visual_vertices=v, visual_faces=f, pieces=tuple(pieces),
                         mass=round(m, 4), friction=friction, rgba=(*PALETTE.get(category, OTHER_PALETTE)[0], 1.0),
                         params={**report, "volume": volume, "decomposition": method})
-    check_rests_upright(asset, p, rest)
+    check_rests_upright(asset, p, rest, up)
     prepared.append((asset, {"kind": "import", "file": p.name, "file_sha256": sha, "scale": report["scale"],
                              "up": up, "rest": rest, "decomposition": method}))
   object_set = ObjectSet.create(set_dir) if new_set else ObjectSet.load(set_dir)

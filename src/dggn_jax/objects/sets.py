@@ -52,7 +52,7 @@ def sha256_file(path: str | os.PathLike) -> str:
 
 
 def check_name(name: str) -> str:
-  if not isinstance(name, str) or not NAME_RE.match(name):
+  if not isinstance(name, str) or not NAME_RE.fullmatch(name):
     raise ValueError(f"object name {name!r} must be 1-64 letters, digits, '_', '-' or '.', starting "
                      "with a letter or digit (it becomes a file name)")
   return name
@@ -140,7 +140,7 @@ class ObjectSet:
     if not can_create(root):
       raise FileExistsError(f"{root} already holds an object set or other files; give a new directory")
     if name is None:
-      name = root.name if NAME_RE.match(root.name) else "imported"
+      name = root.name if NAME_RE.fullmatch(root.name) else "imported"
     header = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": check_name(name), "seed": None,
               "generator_version": GENERATOR_VERSION, "per_category": {}, "split_fractions": SPLIT_FRACTIONS}
     manifest = _manifest(header, [], root)

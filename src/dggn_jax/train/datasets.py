@@ -47,7 +47,7 @@ def load_renders(workdir: str | Path, scene_ids: list[str]) -> tuple[SceneViews,
 
 
 def render_size(workdir: str | Path) -> int:
-  """Image size (px) of a workdir's renders, read from the first training scene's file alone."""
+  """Image size (px) of a workdir's renders, read from the first train or val scene's file alone."""
   workdir = Path(workdir)
   scenes = [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
   if not scenes:
@@ -56,7 +56,7 @@ def render_size(workdir: str | Path) -> int:
   if not path.exists():
     raise FileNotFoundError(f"scene {scenes[0].scene_id} has no render at {path}; run `dggn render` first")
   with np.load(path) as z:
-    return int(z["rgb"].shape[2])
+    return int(z["rgb"].shape[1])  # (V, H, W, 3), square
 
 
 def load_grasps(workdir: str | Path, scene_ids: list[str], label_dir: str = "labels") -> Grasps:
