@@ -190,6 +190,12 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   plan = json.loads((work / "results" / "planning.json").read_text())
   assert set(plan["tables"]) == {"random_directions", "cem"}
   assert plan["tables"]["cem"]["dggn"]["searches"] == plan["searches"] > 0
+  # Every key of a planning row is a category or one of NOT_CATEGORIES (the tables' column rule).
+  from dggn_jax.objects.asset import NOT_CATEGORIES
+  from dggn_jax.scenes import load_scenes
+  cats = {s.category for s in load_scenes(work / "scenes.json")}
+  for t in plan["tables"].values():
+    assert set(t["dggn"]) - set(NOT_CATEGORIES) <= cats and {"all", "searches", "seconds"} <= set(t["dggn"])
   report = (work / "report" / "report.md").read_text()
   assert "Table I" in report and "Table II" in report and "Table III" in report
   for png in ("accuracy.png", "shapes.png", "local_views.png", "planning_trajectories.png", "training.png"):
