@@ -171,6 +171,19 @@ def test_a_category_of_ones_own(object_set, tmp_path):
   assert list(row) == ["cup", "apple", "power_drill", "all"] and row["cup"] == 50.0 and row["all"] == 75.0
 
 
+def test_the_files_colour_is_the_objects(object_set, tmp_path):
+  red = trimesh.creation.box((0.05, 0.07, 0.10))
+  red.visual.face_colors = [200, 30, 30, 255]
+  red.export(tmp_path / "red.ply")
+  red.export(tmp_path / "red_glb.glb")
+  trimesh.creation.box((0.05, 0.07, 0.10)).export(tmp_path / "plain.stl")
+  s = import_meshes(object_set.root, [tmp_path / "red.ply", tmp_path / "red_glb.glb", tmp_path / "plain.stl"], "cup")
+  for name in ("red", "red_glb"):
+    assert s.asset(name).rgba == pytest.approx((200 / 255, 30 / 255, 30 / 255, 1.0), abs=1e-4)
+  from dggn_jax.objects.generators import PALETTE
+  assert s.asset("plain").rgba == pytest.approx((*PALETTE["cup"][0], 1.0)) and s.asset("plain").params["file_color"] is None
+
+
 def test_import_into_a_new_directory_makes_a_set_of_ones_own(tmp_path, capsys):
   box = trimesh.creation.box((0.05, 0.07, 0.10))
   good, bad = tmp_path / "carton.stl", tmp_path / "notes.txt"

@@ -8,7 +8,8 @@ must then be watertight with positive volume -> optionally turned onto its most 
 face (``rest="stable"``) -> re-centre (bounding-box centre on the z axis, base at z = 0) -> must fit
 the world grid -> collision pieces -> must come to rest upright when dropped on the table, as every
 scene stands its object (``scenes.sample_scene``, the render stage's own test; a capsule on its end
-falls over) -> ``ObjectAsset`` added to the set.
+falls over) -> ``ObjectAsset`` added to the set, coloured by the file's main colour (vertex, face or
+material colours) where it has one, else by its category's.
 
 Collision pieces, default (no extra dependency): the hull, reduced to <= 32 vertices, when the mesh
 fills >= 90% of its hull; otherwise the voxel split of ``decompose.py``. With ``coacd=True`` the
@@ -42,7 +43,27 @@ MIN_EXTENT = 0.01  # metres; smaller than a thimble: probably wrong units (or a 
 MAX_HEIGHT = 0.36  # the world grid's height (dggn_jax.rig.DEFAULT_GRID)
 
 
+def _file_color(mesh) -> tuple[float, float, float] | None:
+  """The file's main colour (RGB in 0-1: the commonest vertex or face colour, or the material's) if
+  it defines any, else None."""
+  vis = mesh.visual
+  try:
+    if vis.kind == "texture":
+      c = vis.material.main_color
+    elif vis.kind in ("vertex", "face"):
+      c = vis.main_color
+    else:
+      return None
+  except (AttributeError, ValueError, IndexError):  # materials without a colour
+    return None
+  c = np.asarray(c, np.float64).ravel()
+  if c.size < 3 or not np.all(np.isfinite(c[:3])):
+    return None
+  return tuple(round(float(x) / 255.0, 4) for x in np.clip(c[:3], 0, 255))
+
+
 def _read(path: Path):
+  """(vertices, faces, the file's main colour or None) of one mesh file, checked."""
   import trimesh
 
   if not path.exists():
@@ -63,7 +84,7 @@ def _read(path: Path):
   if not np.all(np.isfinite(v)):
     raise ValueError(f"{path}: {int((~np.isfinite(v)).any(1).sum())} vertices are NaN or infinite; "
                      "fix the export")
-  return v, np.asarray(mesh.faces, np.int64)
+  return v, np.asarray(mesh.faces, np.int64), _file_color(mesh)
 
 
 def _repair(v: np.ndarray, f: np.ndarray, where: str):
@@ -108,7 +129,7 @@ def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str
     raise ValueError(f"up must be 'z' or 'y', got {up!r}")
   if rest not in RESTS:
     raise ValueError(f"rest must be one of {', '.join(RESTS)}, got {rest!r}")
-  v, f = _read(path)
+  v, f, color = _read(path)
   if up == "y":
     v = v @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # (x, y, z) -> (x, -z, y)
   extent = float(np.ptp(v, axis=0).max())
@@ -140,7 +161,7 @@ def prepare_mesh(path: str | os.PathLike, *, scale: float | None = None, up: str
                      f"(radius <= {MAX_RADIUS} m, height <= {MAX_HEIGHT} m); pass --scale {scale * fit * 0.95:.4g} "
                      "or smaller")
   return v, f, {"file": path.name, "scale": float(scale), "up": up, "rest": rest, "radius": radius,
-                "height": height}
+                "height": height, "file_color": color}
 
 
 IMPORT_SCENES = 3  # scenes drawn at import, each up to SettleConfig.max_tries drops, all of which must rest
@@ -247,8 +268,9 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
       pieces, method = convex_or_voxel_pieces(v, f, volume, max_pieces=max_pieces)
     m = float(mass) if mass is not None else float(np.clip(density * volume, m_lo, m_hi))
     sha = hashlib.sha256(p.read_bytes()).hexdigest()
+    rgb = report["file_color"] or PALETTE.get(category, OTHER_PALETTE)[0]  # the file's colour, else the category's
     asset = ObjectAsset(name=name, category=category, visual_vertices=v, visual_faces=f, pieces=tuple(pieces),
-                        mass=round(m, 4), friction=friction, rgba=(*PALETTE.get(category, OTHER_PALETTE)[0], 1.0),
+                        mass=round(m, 4), friction=friction, rgba=(*rgb, 1.0),
                         params={**report, "volume": volume, "decomposition": method})
     check_rests_upright(asset, p, rest, up)
     prepared.append((asset, {"kind": "import", "file": p.name, "file_sha256": sha, "scale": report["scale"],
