@@ -135,7 +135,9 @@ def register(subparsers) -> argparse.ArgumentParser:
                       "pass --scale. The mesh is repaired (merged vertices, fixed winding, small holes filled), "
                       "must then be watertight, is re-centred on the z axis with its base at z = 0, and gets "
                       "convex collision pieces: its hull if nearly convex, else a voxel split (or CoACD with "
-                      "--coacd). A bad file leaves the set unchanged.")
+                      "--coacd). Dropped on the table, as every scene stands its object, it must come to "
+                      "rest upright (see --rest). It takes the file's main colour, else its category's. "
+                      "A bad file leaves the set unchanged; a new directory becomes a new set.")
   im.add_argument("paths", nargs="+", metavar="PATH")
   im.add_argument("--set", required=True, metavar="DIR",
                   help="the object set to add to; a directory that does not exist yet becomes a new set")
