@@ -112,7 +112,7 @@ class Pipeline:
       objset = ObjectSet.load(out)
       if not self.recipe.objects.path and objset.name != self.recipe.objects.set:
         raise ValueError(f"{out} holds the set {objset.name!r}, the recipe wants {self.recipe.objects.set!r}")
-      missing = [s for s in ("train", "val", "test") if not objset.names(split=s)]
+      missing = objset.empty_splits()
       if missing:  # found now, not after the minutes of rendering and labelling before training
         raise ValueError(f"the object set at {out} has no {' and no '.join(missing)} objects: the pipeline "
                          "trains on the train split, validates on val and evaluates on test; add some with "

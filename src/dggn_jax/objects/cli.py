@@ -77,7 +77,7 @@ def _import(args) -> int:
   for e in s.entries[-len(args.paths):]:
     print(f"added {e.name}: {e.category}/{e.split}, {e.num_pieces} pieces ({e.source.get('decomposition')}), "
           f"max {e.max_piece_vertices} vertices, {e.mass:.3f} kg")
-  missing = [sp for sp in ("train", "val", "test") if not s.names(split=sp)]
+  missing = s.empty_splits()
   if missing:
     print(f"note: the set has no {' and no '.join(missing)} objects yet; the pipeline trains on the train "
           "split, validates on val and evaluates on test (import more with --split, or into a generated set)")

@@ -250,8 +250,9 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     raise ValueError(f"got {len(names)} names for {len(paths)} files")
   if mass is not None and not (np.isfinite(mass) and mass > 0):
     raise ValueError(f"mass must be a positive number of kg, got {mass}")
-  new_set = can_create(Path(set_dir))  # made once every file has passed, so a bad file leaves no set
-  existing = [] if new_set else ObjectSet.load(set_dir).names()
+  # A new set is made once every file has passed, so a bad file leaves no set behind.
+  object_set = None if can_create(Path(set_dir)) else ObjectSet.load(set_dir)
+  existing = object_set.names() if object_set is not None else []
   names = [check_name(n) for n in names] if names is not None else [default_name(p) for p in paths]
   clashes = sorted({n for n in names if names.count(n) > 1} | ({n for n in names} & set(existing) if not replace else set()))
   if clashes:
@@ -275,7 +276,8 @@ def import_meshes(set_dir: str | os.PathLike, paths, category: str, *, split: st
     check_rests_upright(asset, p, rest, up)
     prepared.append((asset, {"kind": "import", "file": p.name, "file_sha256": sha, "scale": report["scale"],
                              "up": up, "rest": rest, "decomposition": method}))
-  object_set = ObjectSet.create(set_dir) if new_set else ObjectSet.load(set_dir)
+  if object_set is None:
+    object_set = ObjectSet.create(set_dir)
   for asset, source in prepared:
     object_set = object_set.add(asset, split=split, source=source, replace=replace)
   return object_set

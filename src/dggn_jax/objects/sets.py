@@ -169,6 +169,11 @@ class ObjectSet:
     return [e.name for e in self.entries
             if (split is None or e.split == split) and (category is None or e.category == category)]
 
+  def empty_splits(self) -> list[str]:
+    """The splits (of SPLITS, in order) with no object: the pipeline needs all three."""
+    held = {e.split for e in self.entries}
+    return [s for s in SPLITS if s not in held]
+
   def asset(self, name: str, verify: bool = False) -> ObjectAsset:
     """Load one object; with ``verify`` also check its file's sha256 against the manifest."""
     e = self.entry(name)

@@ -19,15 +19,25 @@ from dggn_jax.train.loop import StageData
 from dggn_jax.train.steps import Grasps, SceneViews
 
 
+def _render_path(workdir: Path, scene_id: str) -> Path:
+  path = workdir / "renders" / f"{scene_id}.npz"
+  if not path.exists():
+    raise FileNotFoundError(f"scene {scene_id} has no render at {path}; run `dggn render` first")
+  return path
+
+
+def _train_val_scenes(workdir: Path):
+  """The workdir's train and val scenes (the test split is left to evaluation), in file order."""
+  return [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
+
+
 def load_renders(workdir: str | Path, scene_ids: list[str]) -> tuple[SceneViews, np.ndarray]:
   """SceneViews of the given scenes (in that order) and the (V,) elevation of each view index."""
   workdir = Path(workdir)
   arrays = {k: [] for k in ("rgb", "depth", "mask", "view", "projection")}
   elevations = None
   for sid in scene_ids:
-    path = workdir / "renders" / f"{sid}.npz"
-    if not path.exists():
-      raise FileNotFoundError(f"scene {sid} has no render at {path}; run `dggn render` first")
+    path = _render_path(workdir, sid)
     with np.load(path) as z:
       for k in arrays:
         arrays[k].append(z[k])
@@ -49,13 +59,10 @@ def load_renders(workdir: str | Path, scene_ids: list[str]) -> tuple[SceneViews,
 def render_size(workdir: str | Path) -> int:
   """Image size (px) of a workdir's renders, read from the first train or val scene's file alone."""
   workdir = Path(workdir)
-  scenes = [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
+  scenes = _train_val_scenes(workdir)
   if not scenes:
     raise ValueError(f"no train or val scenes in {workdir / 'scenes.json'}")
-  path = workdir / "renders" / f"{scenes[0].scene_id}.npz"
-  if not path.exists():
-    raise FileNotFoundError(f"scene {scenes[0].scene_id} has no render at {path}; run `dggn render` first")
-  with np.load(path) as z:
+  with np.load(_render_path(workdir, scenes[0].scene_id)) as z:
     return int(z["rgb"].shape[1])  # (V, H, W, 3), square
 
 
@@ -78,7 +85,7 @@ def load_grasps(workdir: str | Path, scene_ids: list[str], label_dir: str = "lab
 def load_stage_data(workdir: str | Path, *, grasps: bool = True, label_dir: str = "labels") -> StageData:
   """Train and validation data of a workdir (the test split is left to evaluation)."""
   workdir = Path(workdir)
-  scenes = [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
+  scenes = _train_val_scenes(workdir)
   ids = [s.scene_id for s in scenes]
   views, elevations = load_renders(workdir, ids)
   split = np.array([s.split for s in scenes])
