@@ -1,5 +1,6 @@
 """The `dggn` command: help lists every stage; the projector demo writes its figures."""
 
+import argparse
 import subprocess
 import sys
 
@@ -26,3 +27,28 @@ def test_demo_projector_writes_pngs(tmp_path):
   img = np.asarray(Image.open(tmp_path / "projector_sphere.png"))
   assert img.ndim == 3 and img.shape[0] > 100 and img.std() > 10  # a real picture, not blank
   assert (tmp_path / "projector_sphere_local.png").exists()
+
+
+def _parsers(parser, name):
+  """(name, parser) of ``parser`` and of every sub(sub)command below it."""
+  yield name, parser
+  for action in parser._actions:
+    if isinstance(action, argparse._SubParsersAction):
+      for sub_name, sub in action.choices.items():
+        yield from _parsers(sub, f"{name} {sub_name}")
+
+
+def test_every_option_of_every_command_is_explained():
+  """`dggn X --help` builds for every X, explains each argument, shows no RST ``literals``."""
+  missing, rst = [], []
+  for name in cli.SUBCOMMANDS:
+    top = cli.build_parser([name])
+    (sub,) = [a for a in top._actions if isinstance(a, argparse._SubParsersAction)]
+    for full, parser in _parsers(sub.choices[name], name):
+      parser.format_help()  # raises on a malformed help string (e.g. a stray %)
+      missing += [f"{full} {a.option_strings or a.dest}" for a in parser._actions
+                  if a.help is None and not isinstance(a, argparse._SubParsersAction)]
+      if "``" in (parser.description or ""):
+        rst.append(full)
+  assert not missing, f"arguments without help: {missing}"
+  assert not rst, f"descriptions with RST literals: {rst}"

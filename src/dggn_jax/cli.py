@@ -37,6 +37,14 @@ def _available(module: str) -> bool:
     return False
 
 
+def _plain_literals(parser: argparse.ArgumentParser) -> None:
+  """Descriptions are often module docstrings: show their RST literals (``x``) as `x` in --help."""
+  for p in [parser, *(c for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+                      for c in a.choices.values())]:
+    if p.description:
+      p.description = p.description.replace("``", "`")
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
   parser = argparse.ArgumentParser(
       prog="dggn",
@@ -52,6 +60,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
       continue
     if name == wanted:
       getattr(importlib.import_module(module), func or "register")(sub)
+      _plain_literals(sub.choices[name])
     else:
       sub.add_parser(name, help=help_text, add_help=False)
   return parser

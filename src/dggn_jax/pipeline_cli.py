@@ -18,6 +18,12 @@ _STAGE_COMMANDS = {"evaluate": "outcome accuracy by category x elevation and sha
                    "plan": "planning success in simulation with both models and planners (Table III)",
                    "report": "the markdown report and its figures"}
 
+# The --help text under each command's description: the module docstring without its RST title.
+_USAGE = __doc__.split("\n", 2)[2]
+_WORKDIR_HELP = ("the run's directory: every stage writes its outputs here and a re-run resumes from "
+                 "them; its data sections ([objects], [render], [label], [eval_label], [gripper]) "
+                 "are fixed by its first run, later sections may change")
+
 
 def enable_compile_cache(path: Path) -> None:
   """JAX's persistent compilation cache in ``path``: a resumed or repeated run loads the compiled
@@ -79,20 +85,20 @@ def register(subparsers, name: str) -> None:
     p = subparsers.add_parser("quickstart", formatter_class=fmt, help="the whole pipeline on the small built-in recipe",
                               description="Runs every stage of the built-in `quickstart` recipe (21 objects, "
                               "small images, short training; 10-15 minutes on a 2-core CPU) and writes "
-                              "WORKDIR/report/report.md.\n\n" + __doc__)
-    p.add_argument("--workdir", type=Path, default=Path("runs/quickstart"), help="default: runs/quickstart")
+                              "WORKDIR/report/report.md.\n\n" + _USAGE)
+    p.add_argument("--workdir", type=Path, default=Path("runs/quickstart"), help=_WORKDIR_HELP + "; default: runs/quickstart")
     p.set_defaults(func=_quickstart)
   elif name == "reproduce":
     p = subparsers.add_parser("reproduce", formatter_class=fmt, help="the whole pipeline of a recipe (paper scale)",
-                              description="Runs the stages of a recipe in a workdir, resumably.\n\n" + __doc__)
+                              description="Runs the stages of a recipe in a workdir, resumably.\n\n" + _USAGE)
     p.add_argument("--recipe", required=True, help=f"a recipe TOML path or a built-in name ({recipes})")
-    p.add_argument("--workdir", type=Path, required=True)
+    p.add_argument("--workdir", type=Path, required=True, help=_WORKDIR_HELP)
     p.set_defaults(func=_reproduce)
   else:
     p = subparsers.add_parser(name, formatter_class=fmt, help=_STAGE_COMMANDS[name],
-                              description=f"The {name} stage of a recipe: {_STAGE_COMMANDS[name]}.\n\n" + __doc__)
+                              description=f"The {name} stage of a recipe: {_STAGE_COMMANDS[name]}.\n\n" + _USAGE)
     p.add_argument("--recipe", required=True, help=f"a recipe TOML path or a built-in name ({recipes})")
-    p.add_argument("--workdir", type=Path, required=True)
+    p.add_argument("--workdir", type=Path, required=True, help=_WORKDIR_HELP)
     p.set_defaults(func=_stage(name))
   if name in ("quickstart", "reproduce"):
     p.add_argument("--stages", nargs="+", choices=STAGES, metavar="STAGE",

@@ -41,8 +41,10 @@ def register(subparsers) -> None:
                             description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--objects", required=True, help="object set directory (dggn objects ...)")
   p.add_argument("--out", required=True, help="work directory: scenes.json and renders/ go here")
-  p.add_argument("--scenes-per-object", type=int, default=2)
-  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--scenes-per-object", type=int, default=2,
+                 help="static scenes (random yaw and position, dropped to rest) per object")
+  p.add_argument("--seed", type=int, default=0,
+                 help="seed of the scenes' drops and cameras (per scene with its id, see above)")
   p.add_argument("--views", choices=("all", "train"), default="all",
                  help="all 32 rig views, or the 16 of the training elevations (15, 45 deg)")
   p.add_argument("--workers", type=int, default=os.cpu_count() or 1,

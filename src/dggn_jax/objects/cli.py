@@ -86,6 +86,7 @@ def _import(args) -> int:
 
 def register(subparsers) -> argparse.ArgumentParser:
   """Add ``objects`` and its sub-subcommands (generate, list, sheet, import) to ``subparsers``."""
+  from dggn_jax.objects.importer import MESH_SUFFIXES
   fmt = argparse.RawDescriptionHelpFormatter
   p = subparsers.add_parser(
       "objects", help="generate, import, list and draw object sets", formatter_class=fmt,
@@ -116,12 +117,12 @@ def register(subparsers) -> argparse.ArgumentParser:
 
   ls = sub.add_parser("list", help="table of a set's objects: name, category, split, pieces, max piece "
                       "vertices, mass")
-  ls.add_argument("dir", metavar="DIR")
+  ls.add_argument("dir", metavar="DIR", help="the object set (a directory with manifest.json)")
   ls.set_defaults(func=_list)
 
   sh = sub.add_parser("sheet", help="draw a PNG contact sheet of a set (software renderer, no OpenGL)")
-  sh.add_argument("dir", metavar="DIR")
-  sh.add_argument("--out", required=True, metavar="PNG")
+  sh.add_argument("dir", metavar="DIR", help="the object set (a directory with manifest.json)")
+  sh.add_argument("--out", required=True, metavar="PNG", help="the PNG file to write")
   sh.add_argument("--cell", type=int, default=160, help="pixels per object (default 160)")
   sh.add_argument("--split", choices=["train", "val", "test"], default=None, help="only this split")
   sh.add_argument("--category", default=None, help="only this category")
@@ -138,7 +139,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                       "--coacd). Dropped on the table, as every scene stands its object, it must come to "
                       "rest upright (see --rest). It takes the file's main colour, else its category's. "
                       "A bad file leaves the set unchanged; a new directory becomes a new set.")
-  im.add_argument("paths", nargs="+", metavar="PATH")
+  im.add_argument("paths", nargs="+", metavar="PATH",
+                  help=f"mesh files ({', '.join(MESH_SUFFIXES)}); each becomes one object")
   im.add_argument("--set", required=True, metavar="DIR",
                   help="the object set to add to; a directory that does not exist yet becomes a new set")
   im.add_argument("--category", required=True,

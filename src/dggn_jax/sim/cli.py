@@ -137,7 +137,9 @@ def register(subparsers) -> None:
                  help="--workdir: label only the scenes of these splits (default all)")
   p.add_argument("--scenes", help="scenes JSON list")
   p.add_argument("--out", type=Path, help="output directory of shard_<scene_id>.npz files")
-  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--seed", type=int, default=0,
+                 help="global seed; each scene's shard draws from (seed, crc32(scene id)), so a shard "
+                 "labels the same whichever worker or run takes it")
   p.add_argument("--shard", metavar="I/N", help="label only scenes I, I+N, I+2N, ... (one of N "
                  "workers or hosts; all write into the same output directory)")
   p.add_argument("--num-seeds", type=int, default=10, help="seed grasps per scene")
@@ -154,8 +156,12 @@ def register(subparsers) -> None:
   p.add_argument("--piece-bins", type=int, nargs="+", metavar="N",
                  help="MJX: pad every object with inert pieces to the next of these piece counts, so "
                  "objects share compiled trials (the paper recipe: 13 19 25 33)")
-  p.add_argument("--batch-size", type=int, default=1024)
-  p.add_argument("--settings", choices=("label", "reference"), default="label")
+  p.add_argument("--batch-size", type=int, default=1024,
+                 help="grasps simulated at once (MJX / Warp); larger fills a GPU better")
+  p.add_argument("--settings", choices=("label", "reference"), default="label",
+                 help="label: the tuned preset (10 solver iterations, no palm contacts in the dynamics, "
+                 "early exit; agreement with reference measured in sim/settings.py); reference: "
+                 "MuJoCo's default solver settings at a 2 ms step")
   p.add_argument("--backend", choices=BACKENDS, default="mjx",
                  help="mjx: batched MJX-JAX on the accelerator; mujoco: the same trial in C MuJoCo on "
                  "CPU processes (faster on a CPU-only machine); warp: MJX's Warp implementation "

@@ -122,14 +122,19 @@ def register(subparsers) -> None:
   p = subparsers.add_parser("train", help="train the shape network, DGGN or the baseline",
                             description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--workdir", type=Path, required=True, help="workdir with renders/ and labels/")
-  p.add_argument("--stage", choices=("shape", "outcome"), required=True)
-  p.add_argument("--model", choices=("dggn", "baseline"), default="dggn")
+  p.add_argument("--stage", choices=("shape", "outcome"), required=True,
+                 help="shape: stage 1 (the shape network); outcome: stage 2 (the outcome network)")
+  p.add_argument("--model", choices=("dggn", "baseline"), default="dggn",
+                 help="outcome stage: DGGN (with the shape network's geometry) or the baseline CNN "
+                 "(without); default dggn")
   p.add_argument("--steps", type=int, help=f"training steps (default: the recipe's, else {TrainConfig.steps})")
   p.add_argument("--batch-size", type=int, help=f"global batch (default: the recipe's, else {TrainConfig.batch_size})")
   p.add_argument("--lr", type=float, help=f"Adam learning rate (default: the recipe's, else {TrainConfig.learning_rate})")
-  p.add_argument("--seed", type=int)
-  p.add_argument("--eval-every", type=int)
-  p.add_argument("--checkpoint-every", type=int)
+  p.add_argument("--seed", type=int, help=f"initialisation and the batches drawn (default: the recipe's, else {TrainConfig.seed})")
+  p.add_argument("--eval-every", type=int,
+                 help=f"steps between validation passes (default: the recipe's, else {TrainConfig.eval_every})")
+  p.add_argument("--checkpoint-every", type=int,
+                 help=f"steps between checkpoints (default: the recipe's, else {TrainConfig.checkpoint_every})")
   p.add_argument("--time-budget", type=float, metavar="SECONDS",
                  help="stop this call after SECONDS (compile included), checkpointed; a later call resumes")
   p.add_argument("--joint", action="store_true", help="stage 2: fine-tune the shape network too")
