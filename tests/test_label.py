@@ -277,7 +277,7 @@ def test_the_hand_of_a_label_directory_is_read_back_and_mixed_hands_are_refused(
     labelled_gripper(tmp_path / "empty")
   assert parse_gripper(["max_opening=0.1", "palm_size=[0.25, 0.06, 0.05]"]) == GripperSpec(
       max_opening=0.1, palm_size=(0.25, 0.06, 0.05))
-  for bad, match in ((["max_opening"], "KEY=VALUE"), (["max_opening=0.1.2"], "positive finite number, got '0.1.2'"),
+  for bad, match in ((["max_opening"], "KEY=VALUE"), (["max_opening=0.1.2"], "max_opening: expected a number, got '0.1.2'"),
                      (["opening=0.1"], "unknown --gripper keys"), (["max_opening=-0.1"], "positive")):
     with pytest.raises(ValueError, match=match):
       parse_gripper(bad)

@@ -70,6 +70,14 @@ def test_paper_recipe_is_the_paper_scale():
     ({"gripper": {"max_opening": 0.3}}, "widen palm_size or narrow max_opening"),
     ({"gripper": {"finger_force": -1.0}}, "finger_force must be a positive"),
     ({"model": {"gripper": {"max_opening": 0.1}}}, "in the .gripper. section"),
+    # a value of the wrong type is named with what it should be (`--set shape.steps=abc` is 'abc')
+    ({"shape": {"steps": "abc"}}, r"\[shape\] steps: expected an integer, got 'abc'"),
+    ({"shape": {"steps": 2.5}}, "steps: expected an integer"),
+    ({"shape": {"steps": True}}, "steps: expected an integer"),
+    ({"shape": {"time_budget_s": "soon"}}, "time_budget_s: expected a number or nothing"),
+    ({"gripper": {"max_opening": "wide"}}, r"max_opening: expected a number, got 'wide'"),
+    ({"plan": {"planners": "cem"}}, "planners: expected a list"),
+    ({"model": {"dtype": 16}}, "dtype: expected a string"),
 ])
 def test_bad_recipes_fail_at_load_time(raw, match):
   with pytest.raises(ValueError, match=match):
@@ -258,6 +266,13 @@ def test_report_says_why_a_category_is_not_in_the_tables():
           "50 failures (1,600 perturbed grasps simulated)") in text
   assert text.index("plate") < text.index("teapot")  # the paper's category order
   assert absent_categories_markdown(metas[2:3], {"cup": 300}) == []
+
+
+def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False)
+  with pytest.raises(ValueError, match="nothing to report in .*no stage has finished"):
+    pipe.run(["report"])
+  assert not (tmp_path / "w" / "report").exists()
 
 
 def test_an_object_set_without_a_split_is_refused_before_rendering(tmp_path):

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import tomllib
+import types
+import typing
 
 
 def from_dict(cls, d: dict, what: str):
@@ -12,7 +15,44 @@ def from_dict(cls, d: dict, what: str):
   unknown = set(d) - known
   if unknown:
     raise ValueError(f"unknown {what} keys {sorted(unknown)}; known: {sorted(known)}")
+  hints = _hints(cls)
+  for k, v in d.items():
+    expected = _expected(hints.get(k), v)
+    if expected:
+      raise ValueError(f"{what} {k}: expected {expected}, got {v!r}")
   return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+@functools.cache
+def _hints(cls) -> dict:
+  return typing.get_type_hints(cls)
+
+
+# The scalar types a value is checked against, and what the message calls them. An int passes for
+# a float (TOML's `10` for 10.0); a bool is neither (it is an int subclass in Python).
+_SCALARS = {int: ("an integer", (int,)), float: ("a number", (int, float)), bool: ("true or false", (bool,)),
+            str: ("a string", (str,)), tuple: ("a list", (list, tuple))}
+
+
+def _expected(hint, value) -> str | None:
+  """What ``hint`` wants if ``value`` is not of it (None if it is, or the hint is not checked here)."""
+  options = typing.get_args(hint) if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union \
+      else (hint,)
+  wants = []
+  for option in options:
+    if option is type(None):
+      if value is None:
+        return None
+      wants.append("nothing (leave it out)")
+      continue
+    option = typing.get_origin(option) or option
+    if option not in _SCALARS:
+      return None  # a nested config, a dict: its own from_dict checks it
+    name, accepted = _SCALARS[option]
+    if isinstance(value, accepted) and (option is bool or not isinstance(value, bool)):
+      return None
+    wants.append(name)
+  return " or ".join(wants) if wants else None
 
 
 def toml_value(text: str):

@@ -311,10 +311,13 @@ def _changes_markdown(recipe) -> list[str]:
 def write_report(pipe) -> Path:
   """Write ``W/report/report.md`` and its figures; returns the markdown path."""
   W = pipe.workdir
+  stages = read_json(W / "stages.json") if (W / "stages.json").exists() else {}
+  if not any("finished" in rec for name, rec in stages.items() if name != "report"):
+    raise ValueError(f"nothing to report in {W}: no stage has finished there yet; run the pipeline "
+                     f"first (`dggn reproduce --recipe R --workdir {W}`, or `dggn quickstart`)")
   out = W / "report"
   out.mkdir(parents=True, exist_ok=True)
   recipe = pipe.recipe
-  stages = read_json(W / "stages.json") if (W / "stages.json").exists() else {}
   evaluation = read_json(W / "results" / "evaluation.json") if (W / "results" / "evaluation.json").exists() else None
   planning = read_json(W / "results" / "planning.json") if (W / "results" / "planning.json").exists() else None
   dev = jax.devices()[0]
@@ -322,7 +325,7 @@ def write_report(pipe) -> Path:
         f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}), "
         f"JAX {jax.__version__}, Python {platform.python_version()}. Recipe: `{recipe.source}`.", ""]
   md += _changes_markdown(recipe)
-  md += ["## Stages and their wall time", "", times_markdown(stages) if stages else "(no stage has run)", ""]
+  md += ["## Stages and their wall time", "", times_markdown(stages), ""]
   md += _data_section(W, stages)
   figs = {}
   if evaluation:
