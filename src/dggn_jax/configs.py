@@ -8,6 +8,8 @@ import tomllib
 import types
 import typing
 
+import numpy as np
+
 
 def from_dict(cls, d: dict, what: str):
   """``cls(**d)`` after rejecting keys ``cls`` lacks (naming them) and turning lists into tuples."""
@@ -29,8 +31,10 @@ def _hints(cls) -> dict:
 
 
 # The scalar types a value is checked against, and what the message calls them. An int passes for
-# a float (TOML's `10` for 10.0); a bool is neither (it is an int subclass in Python).
-_SCALARS = {int: ("an integer", (int,)), float: ("a number", (int, float)), bool: ("true or false", (bool,)),
+# a float (TOML's `10` for 10.0), NumPy scalars for their kinds (code passes array elements); a
+# bool is neither int nor float (it is an int subclass in Python).
+_SCALARS = {int: ("an integer", (int, np.integer)), float: ("a number", (int, float, np.integer, np.floating)),
+            bool: ("true or false", (bool, np.bool_)),
             str: ("a string", (str,)), tuple: ("a list", (list, tuple))}
 
 
@@ -49,7 +53,7 @@ def _expected(hint, value) -> str | None:
     if option not in _SCALARS:
       return None  # a nested config, a dict: its own from_dict checks it
     name, accepted = _SCALARS[option]
-    if isinstance(value, accepted) and (option is bool or not isinstance(value, bool)):
+    if isinstance(value, accepted) and (option is bool or not isinstance(value, (bool, np.bool_))):
       return None
     wants.append(name)
   return " or ".join(wants) if wants else None
