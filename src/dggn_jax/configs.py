@@ -40,8 +40,7 @@ _SCALARS = {int: ("an integer", (int, np.integer)), float: ("a number", (int, fl
 
 def _expected(hint, value) -> str | None:
   """What ``hint`` wants if ``value`` is not of it (None if it is, or the hint is not checked here)."""
-  options = typing.get_args(hint) if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union \
-      else (hint,)
+  options = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
   wants = []
   for option in options:
     if option is type(None):
