@@ -254,3 +254,29 @@ def test_cli_generate_list_sheet(tmp_path, capsys):
     cli_main(["objects", "generate", "--help"])
   assert "vr101" in capsys.readouterr().out
   assert ObjectSet.load(out).manifest["name"] == "pc1"
+
+
+def test_a_directory_of_other_files_is_refused_and_an_interrupted_generation_is_taken_over(tmp_path):
+  # A user's directory: generating there would mix the set with their files and delete their .npz.
+  mine = tmp_path / "mine"
+  (mine / "objects").mkdir(parents=True)
+  (mine / "notes.txt").write_text("keep me")
+  (mine / "objects" / "scan.npz").write_bytes(b"not ours")
+  (mine / "objects" / "scan.ply").write_bytes(b"ply")
+  for overwrite in (False, True):
+    with pytest.raises(FileExistsError, match="not empty and holds no object set.*notes.txt.*objects/scan.ply"):
+      generate_set(mine, {"cup": 1}, seed=0, overwrite=overwrite)
+  assert sorted(p.name for p in mine.rglob("*")) == ["notes.txt", "objects", "scan.npz", "scan.ply"]
+  afile = tmp_path / "afile"
+  afile.write_text("x")
+  with pytest.raises(FileExistsError, match="is a file, not a directory"):
+    generate_set(afile, {"cup": 1}, seed=0)
+  # A generation killed before its manifest left object files (and a writer's temporary file) only.
+  whole = generate_set(tmp_path / "whole", {"cup": 2}, seed=0, name="t")
+  cut = tmp_path / "cut"
+  (cut / "objects").mkdir(parents=True)
+  first = whole.entries[0].path
+  (cut / "objects" / first.name).write_bytes(first.read_bytes())
+  (cut / "objects" / f".{first.name}.abc.tmp").write_bytes(b"half")
+  again = generate_set(cut, {"cup": 2}, seed=0, name="t")
+  assert again.verify() == [] and _tree_bytes(cut) == _tree_bytes(whole.root)

@@ -239,6 +239,34 @@ def _per_category(per_category) -> dict[str, int]:
   return out
 
 
+def _refuse_foreign_contents(root: Path) -> None:
+  """Raise if ``root`` (which holds no manifest) holds anything but an interrupted generation.
+
+  A set is written as ``objects/*.npz`` and then the manifest, and generating removes the
+  ``objects/*.npz`` that the new set does not name, so writing into a directory of the user's other
+  files would mix them with the set (or delete .npz files of theirs). A directory that holds only
+  ``objects/`` with object files (and a killed writer's temporary files) is a generation that was
+  interrupted before its manifest, and is taken over; anything else is refused, even with
+  ``overwrite``, which replaces object sets only.
+  """
+  if not root.exists():
+    return
+  if not root.is_dir():
+    raise FileExistsError(f"{root} is a file, not a directory; choose a new directory for the object set")
+  foreign = [p.name for p in root.iterdir() if p.name != "objects"]
+  objects = root / "objects"
+  if objects.exists():
+    if not objects.is_dir():
+      foreign.append("objects")
+    else:
+      foreign += [f"objects/{p.name}" for p in objects.iterdir()
+                  if not (p.is_file() and (p.suffix == ".npz" or (p.name.startswith(".") and p.suffix == ".tmp")))]
+  if foreign:
+    shown = ", ".join(sorted(foreign)[:5]) + (", ..." if len(foreign) > 5 else "")
+    raise FileExistsError(f"{root} is not empty and holds no object set ({shown}); an object set needs a "
+                          "directory of its own: choose a new or empty --out directory")
+
+
 def generate_set(out_dir: str | os.PathLike, per_category: dict[str, int] | int, seed: int, name: str = "custom",
                  *, overwrite: bool = False, progress: bool = False) -> ObjectSet:
   """Generate a procedural object set into ``out_dir``; deterministic in (per_category, seed).
@@ -246,7 +274,8 @@ def generate_set(out_dir: str | os.PathLike, per_category: dict[str, int] | int,
   Object k of category c is drawn from SeedSequence([seed, index of c, k]), so it does not depend on
   the other counts; the split assignment is a seeded shuffle per category. If ``out_dir`` already
   holds the same set (same seed, counts and generator version, all files intact) it is returned
-  as is; a different set there raises FileExistsError unless ``overwrite``.
+  as is; a different set there raises FileExistsError unless ``overwrite``. A directory that holds
+  other files and no set is refused (``_refuse_foreign_contents``).
   """
   if not isinstance(seed, (int, np.integer)) or seed < 0:
     raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
@@ -262,6 +291,8 @@ def generate_set(out_dir: str | os.PathLike, per_category: dict[str, int] | int,
     if not overwrite:
       raise FileExistsError(f"{root} already holds a different or damaged object set; use a new --out "
                             "directory or pass overwrite=True (--overwrite)")
+  else:
+    _refuse_foreign_contents(root)
   plan = []
   for ci, cat in enumerate(CATEGORIES):
     if cat not in counts:
@@ -285,7 +316,7 @@ def generate_set(out_dir: str | os.PathLike, per_category: dict[str, int] | int,
   manifest = _manifest(header, entries, root)
   atomic_write_json(root / MANIFEST, manifest)
   keep = {e.path.name for e in entries}
-  for stale in (root / "objects").glob("*.npz"):
+  for stale in [*(root / "objects").glob("*.npz"), *(root / "objects").glob(".*.tmp")]:  # + a killed writer's
     if stale.name not in keep:
       stale.unlink()
   return ObjectSet(root, manifest)
