@@ -281,3 +281,8 @@ def test_the_hand_of_a_label_directory_is_read_back_and_mixed_hands_are_refused(
                      (["opening=0.1"], "unknown --gripper keys"), (["max_opening=-0.1"], "positive")):
     with pytest.raises(ValueError, match=match):
       parse_gripper(bad)
+  # NumPy scalars are numbers (one hand with the Python floats); a bool is not a force.
+  assert GripperSpec(max_opening=np.float32(0.1), palm_size=np.array([0.25, 0.06, 0.05], np.float32).tolist()) \
+      == GripperSpec(max_opening=float(np.float32(0.1)), palm_size=tuple(float(np.float32(x)) for x in (0.25, 0.06, 0.05)))
+  with pytest.raises(ValueError, match="finger_force must be a positive finite number, got True"):
+    GripperSpec(finger_force=True)

@@ -23,6 +23,7 @@ gripper-table and object-table pairs are checked.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
 import mujoco
 
@@ -36,6 +37,11 @@ FINGER_GEOMS = ("finger_left_pad", "finger_right_pad")
 PALM_GEOM = "palm"
 PALM_RGBA = (0.25, 0.25, 0.3, 1.0)
 FINGER_RGBA = (0.7, 0.7, 0.75, 1.0)
+
+
+def _is_number(v) -> bool:
+  """A real number of any kind (Python or NumPy: np.float32 too), but not a bool."""
+  return isinstance(v, numbers.Real) and not isinstance(v, bool)  # np.bool_ is no numbers.Real
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,11 +65,11 @@ class GripperSpec:
                 "finger_mass", "finger_force", "finger_kp", "finger_damping", "pad_friction")
     for name in positive:
       v = getattr(self, name)
-      if not (isinstance(v, (int, float)) and v > 0 and v == v and v != float("inf")):
+      if not (_is_number(v) and v > 0 and v == v and v != float("inf")):
         raise ValueError(f"GripperSpec.{name} must be a positive finite number, got {v!r}")
-    if len(self.palm_size) != 3 or not all(isinstance(s, (int, float)) and s > 0 for s in self.palm_size):
+    if len(self.palm_size) != 3 or not all(_is_number(s) and s > 0 for s in self.palm_size):
       raise ValueError(f"GripperSpec.palm_size must be three positive extents, got {self.palm_size}")
-    if len(self.weld_solref) != 2 or not all(isinstance(s, (int, float)) and s > 0 for s in self.weld_solref):
+    if len(self.weld_solref) != 2 or not all(_is_number(s) and s > 0 for s in self.weld_solref):
       raise ValueError(f"GripperSpec.weld_solref must be (time constant, damping ratio) > 0, got {self.weld_solref}")
     # floats throughout: 60 and 60.0 are one hand, with one stored form and one hash
     for f in dataclasses.fields(self):
