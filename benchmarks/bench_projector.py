@@ -39,7 +39,6 @@ import argparse
 import contextlib
 import functools
 import json
-import math
 import pathlib
 import platform
 import subprocess
@@ -441,7 +440,7 @@ def main(argv=None):
   import jax
   import jax.numpy as jnp
   import jaxlib
-  from dggn_jax import projector, rig
+  from dggn_jax import rig
   from dggn_jax import projector_pallas as pp
 
   gpu = args.mode == "gpu"

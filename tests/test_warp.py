@@ -10,7 +10,6 @@ import pytest
 
 pytest.importorskip("warp")
 
-from dggn_jax.sim.reference import reference_trials  # noqa: E402
 from dggn_jax.sim.warp import WarpLabeller  # noqa: E402
 
 from test_sim import MIN_AGREEMENT, box_trials  # noqa: E402,F401 (a fixture: the box set, C and MJX-JAX labels)
