@@ -111,7 +111,9 @@ def register(subparsers) -> argparse.ArgumentParser:
   g.add_argument("--per-category", type=int, default=None, metavar="N", help="N objects of each category")
   g.add_argument("--seed", type=int, default=None, help="seed (default: the standard set's, or 0)")
   g.add_argument("--name", default=None, help="set name recorded in the manifest (with --per-category)")
-  g.add_argument("--out", required=True, metavar="DIR", help="output directory")
+  g.add_argument("--out", required=True, metavar="DIR",
+                 help="output directory: a new or empty one, or one that holds an object set (kept as it is "
+                 "if it is the same set)")
   g.add_argument("--overwrite", action="store_true", help="replace a different set already in DIR")
   g.set_defaults(func=_generate)
 
