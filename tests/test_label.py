@@ -169,6 +169,15 @@ def test_c_mujoco_backend_writes_the_same_schema_and_agrees_with_mjx(labelled, t
     LabelJob(backend="bullet")
 
 
+def test_a_label_job_refuses_stds_that_are_not_finite_and_negative_processes():
+  for bad, match in (({"pos_std": float("inf")}, r"pos_std \(the perturbation std, in metres\) must be finite"),
+                     ({"rot_std": float("nan")}, r"rot_std \(the perturbation std, in radians\) must be finite"),
+                     ({"pos_std": -0.01}, "pos_std"), ({"processes": -1}, r"processes must be >= 0 \(0 = all cores\)")):
+    with pytest.raises(ValueError, match=match):
+      LabelJob(**bad)
+  assert LabelJob(pos_std=0.0, rot_std=0.0, processes=0).pos_std == 0.0  # no perturbation: the seeds themselves
+
+
 def test_shard_option_splits_scenes_between_workers():
   from dggn_jax.sim.cli import parse_shard, select_shard
   assert parse_shard("1/4") == (1, 4) and parse_shard(None) is None

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import time
 import zlib
 from pathlib import Path
@@ -66,8 +67,12 @@ class LabelJob:
   processes: int = 0  # worker processes, 0 = all cores ("mujoco": trials; "mjx": seed sampling)
 
   def __post_init__(self):
-    if not (self.pos_std >= 0 and self.rot_std >= 0):
-      raise ValueError(f"perturbation stds must be >= 0, got {self.pos_std}, {self.rot_std}")
+    for name, unit in (("pos_std", "metres"), ("rot_std", "radians")):
+      v = getattr(self, name)
+      if not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"LabelJob.{name} (the perturbation std, in {unit}) must be finite and >= 0, got {v}")
+    if int(self.processes) < 0:
+      raise ValueError(f"LabelJob.processes must be >= 0 (0 = all cores), got {self.processes}")
     if self.backend not in BACKENDS:
       raise ValueError(f"LabelJob.backend must be one of {BACKENDS}, got {self.backend!r}")
     for name in ("num_seeds", "per_seed", "oversample", "oversample_round", "batch_size"):
