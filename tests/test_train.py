@@ -146,6 +146,18 @@ def test_time_budget_stops_checkpointed_and_resumes_to_the_same_state(tmp_path):
     TrainConfig(time_budget_s=0)
 
 
+def test_a_training_config_refuses_rates_clips_and_weights_that_would_train_nothing():
+  inf, nan = float("inf"), float("nan")
+  for bad, match in (({"learning_rate": inf}, "learning_rate must be positive and finite, got inf"),
+                     ({"learning_rate": nan}, "learning_rate"), ({"learning_rate": 0.0}, "learning_rate"),
+                     ({"grad_clip": 0.0}, "grad_clip .* must be positive and finite"), ({"grad_clip": inf}, "grad_clip"),
+                     ({"lambda_depth": -0.5}, r"lambda_depth \(a loss weight\) must be finite and >= 0"),
+                     ({"lambda_mask": nan}, "lambda_mask")):
+    with pytest.raises(ValueError, match=match):
+      TrainConfig(**bad)
+  assert TrainConfig(lambda_depth=0.0).lambda_depth == 0.0  # silhouette-only supervision is a choice
+
+
 def test_a_workdir_without_renders_says_which_command_makes_them(tmp_path):
   from dggn_jax.train.datasets import load_stage_data
   with pytest.raises(FileNotFoundError, match="no scenes at .*scenes.json: render them first .*dggn render"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from dggn_jax import configs
 
@@ -46,8 +47,14 @@ class TrainConfig:
       raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
     if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
       raise ValueError(f"time_budget_s must be positive (or absent for no cap), got {self.time_budget_s}")
-    if not self.learning_rate > 0:
-      raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+    if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+      raise ValueError(f"learning_rate must be positive and finite, got {self.learning_rate}")
+    if not (math.isfinite(self.grad_clip) and self.grad_clip > 0):
+      raise ValueError(f"grad_clip (the global gradient-norm cap) must be positive and finite, got {self.grad_clip}")
+    for name in ("lambda_depth", "lambda_mask"):
+      v = getattr(self, name)
+      if not (math.isfinite(v) and v >= 0):
+        raise ValueError(f"{name} (a loss weight) must be finite and >= 0, got {v}")
 
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
