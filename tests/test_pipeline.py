@@ -78,6 +78,21 @@ def test_paper_recipe_is_the_paper_scale():
     ({"gripper": {"max_opening": "wide"}}, r"max_opening: expected a number, got 'wide'"),
     ({"plan": {"planners": "cem"}}, "planners: expected a list"),
     ({"model": {"dtype": 16}}, "dtype: expected a string"),
+    # values the objects, render, evaluate and plan stages would refuse (or clip) after training
+    ({"objects": {"set": "vr100"}}, r"set 'vr100' is not a standard set \(vr101, quickstart\).*\[objects\] path"),
+    ({"render": {"scenes_per_object": 0}}, r"\[render\] scenes_per_object must be >= 1"),
+    ({"render": {"backend": "opengl"}}, r"\[render\] backend must be 'mujoco' or 'mjx'"),
+    ({"render": {"workers": -2}}, r"workers must be >= 0 \(0 = all cores\)"),
+    ({"evaluate": {"elevations": [10.0, 30.0]}}, r"\[evaluate\] elevations: 10.0 is not an elevation of the camera rig.*15, 30, 45, 60"),
+    ({"evaluate": {"elevations": []}}, r"\[evaluate\] elevations is empty"),
+    ({"evaluate": {"azimuths": 9}}, r"azimuths must be <= 8"),
+    ({"evaluate": {"azimuths": 0}}, r"azimuths must be >= 1"),
+    ({"evaluate": {"shape_views": 0}}, r"shape_views must be >= 1"),
+    ({"plan": {"repeats": 0}}, r"\[plan\] repeats must be >= 1"),
+    ({"plan": {"elevation": 20.0}}, r"\[plan\] elevation: 20.0 is not an elevation"),
+    ({"plan": {"planners": []}}, r"\[plan\] planners is empty"),
+    ({"plan": {"cem_population": 4}}, r"\[plan\] cem: elites \(8\) must be <= population \(4\)"),
+    ({"plan": {"num_directions": 0}}, r"\[plan\] random_directions: num_directions"),
 ])
 def test_bad_recipes_fail_at_load_time(raw, match):
   with pytest.raises(ValueError, match=match):

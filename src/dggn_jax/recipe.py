@@ -250,4 +250,56 @@ def recipe_from_dict(raw: dict, source: str = "") -> Recipe:
   unknown_planners = set(recipe.plan.planners) - {"random_directions", "cem"}
   if unknown_planners:
     raise ValueError(f"[plan] planners must be random_directions and/or cem, got {sorted(unknown_planners)}")
+  _check_sections(recipe)
   return recipe
+
+
+def _check_sections(recipe: Recipe) -> None:
+  """Refuse values of [objects], [render], [evaluate] and [plan] that their stage would refuse
+  (or quietly clip) only after the data and training stages before it have run."""
+  from dggn_jax.objects.sets import STANDARD_SETS
+  from dggn_jax.plan_eval import make_planner
+  from dggn_jax.rig import DEFAULT_RIG
+
+  def at_least(section: str, name: str, low: int, why: str = "") -> None:
+    v = getattr(getattr(recipe, section), name)
+    if v < low:
+      raise ValueError(f"[{section}] {name} must be >= {low}{why}, got {v}")
+
+  def rig_elevation(section: str, name: str, value) -> None:
+    if not any(abs(float(value) - e) < 1e-6 for e in DEFAULT_RIG.elevations_deg):
+      raise ValueError(f"[{section}] {name}: {value} is not an elevation of the camera rig; the renders have "
+                       f"views at {', '.join(f'{e:g}' for e in DEFAULT_RIG.elevations_deg)} degrees")
+
+  o = recipe.objects
+  if o.path is None and o.set not in STANDARD_SETS:
+    raise ValueError(f"[objects] set {o.set!r} is not a standard set ({', '.join(STANDARD_SETS)}); "
+                     "for a set of your own give its directory as [objects] path")
+  if o.seed is not None:
+    at_least("objects", "seed", 0)
+  for name, low, why in (("scenes_per_object", 1, ""), ("seed", 0, ""), ("workers", 0, " (0 = all cores)"),
+                         ("image_size", 1, "")):
+    at_least("render", name, low, why)
+  if recipe.render.backend not in ("mujoco", "mjx"):
+    raise ValueError(f"[render] backend must be 'mujoco' or 'mjx', got {recipe.render.backend!r}")
+  if not recipe.evaluate.elevations:
+    raise ValueError("[evaluate] elevations is empty; give the rig elevations to tabulate, e.g. [15, 30, 45, 60]")
+  for e in recipe.evaluate.elevations:
+    rig_elevation("evaluate", "elevations", e)
+  at_least("evaluate", "azimuths", 1)
+  if recipe.evaluate.azimuths > len(DEFAULT_RIG.azimuths_deg):
+    raise ValueError(f"[evaluate] azimuths must be <= {len(DEFAULT_RIG.azimuths_deg)} (the rig's azimuths per "
+                     f"elevation), got {recipe.evaluate.azimuths}")
+  at_least("evaluate", "batch", 1)
+  at_least("evaluate", "shape_views", 1)
+  if not recipe.plan.planners:
+    raise ValueError("[plan] planners is empty; give random_directions and/or cem")
+  for name, low, why in (("repeats", 1, ""), ("max_steps", 1, ""), ("seed", 0, ""),
+                         ("max_seeds_per_scene", 0, " (0 = every seed)")):
+    at_least("plan", name, low, why)
+  rig_elevation("plan", "elevation", recipe.plan.elevation)
+  for name in recipe.plan.planners:
+    try:
+      make_planner(name, recipe.plan)
+    except ValueError as e:
+      raise ValueError(f"[plan] {name}: {e}") from None
