@@ -287,3 +287,23 @@ def test_cli_import(object_set, tmp_path, capsys):
   assert ObjectSet.load(object_set.root).entry("brick").split == "train"
   assert cli_main(["objects", "import", str(path), "--set", str(object_set.root), "--category", "cup"]) == 2
   assert "already used" in capsys.readouterr().err
+
+
+def test_an_object_too_heavy_for_the_hand_is_imported_with_a_note(object_set, tmp_path, capsys):
+  from dggn_jax.sim.gripper import GripperSpec
+  hand = GripperSpec()
+  # 2 pads x 40 N x friction 0.8 / 9.81 m/s^2: what holds the object against gravity, at most.
+  assert hand.max_held_mass() == pytest.approx(2 * 0.8 * 40.0 / 9.81)
+  assert hand.max_held_mass(object_friction=1.2) == pytest.approx(2 * 1.2 * 40.0 / 9.81)  # the larger of the pair
+  path = tmp_path / "anvil.stl"
+  trimesh.creation.box((0.06, 0.06, 0.08)).export(path)
+  assert cli_main(["objects", "import", str(path), "--set", str(object_set.root), "--category", "cup",
+                   "--mass", "50"]) == 0
+  out = capsys.readouterr().out
+  assert "added anvil" in out and "note: anvil weighs 50 kg, more than the standard hand can hold" in out \
+      and "6.5 kg at most" in out
+  path2 = tmp_path / "feather.stl"
+  trimesh.creation.box((0.06, 0.06, 0.08)).export(path2)
+  assert cli_main(["objects", "import", str(path2), "--set", str(object_set.root), "--category", "cup",
+                   "--mass", "0.3"]) == 0
+  assert "note: feather" not in capsys.readouterr().out

@@ -74,9 +74,17 @@ def _import(args) -> int:
                     names=names, mass=args.mass, coacd=args.coacd, replace=args.replace, rest=args.rest)
   if new:
     print(f"created the object set {s.name!r} at {s.root}")
+  from dggn_jax.sim.gripper import GripperSpec
+  hand = GripperSpec()
   for e in s.entries[-len(args.paths):]:
     print(f"added {e.name}: {e.category}/{e.split}, {e.num_pieces} pieces ({e.source.get('decomposition')}), "
           f"max {e.max_piece_vertices} vertices, {e.mass:.3f} kg")
+    friction = s.asset(e.name).friction
+    if e.mass > hand.max_held_mass(friction):
+      print(f"note: {e.name} weighs {e.mass:g} kg, more than the standard hand can hold (2 pads x "
+            f"{hand.finger_force:g} N x friction {max(hand.pad_friction, friction):g} = "
+            f"{hand.max_held_mass(friction):.1f} kg at most): every grasp of it will fail unless the hand is "
+            "stronger (a recipe's [gripper] finger_force, or dggn label --gripper finger_force=...)")
   missing = s.empty_splits()
   if missing:
     print(f"note: the set has no {' and no '.join(missing)} objects yet; the pipeline trains on the train "

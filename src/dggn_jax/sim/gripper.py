@@ -30,6 +30,7 @@ import mujoco
 from dggn_jax import configs
 
 TABLE_BIT, OBJECT_BIT, GRIPPER_BIT = 1, 2, 4
+GRAVITY = 9.81  # m/s^2, MuJoCo's default |opt.gravity|
 GRIPPER_GROUP = 3  # geom group of the gripper (0-2 are the scene's, see dggn_jax.scene)
 GRIPPER_BODY, TARGET_BODY = "gripper", "gripper_target"
 FINGER_BODIES = ("finger_left", "finger_right")
@@ -85,6 +86,12 @@ class GripperSpec:
   def finger_travel(self) -> float:
     """Stroke of each finger (m): its slide joint range is [0, finger_travel]."""
     return 0.5 * self.max_opening
+
+  def max_held_mass(self, object_friction: float = 0.0) -> float:
+    """The heaviest object (kg) the closed fingers can hold against gravity: two pads, each pressing
+    with ``finger_force`` at friction max(pad, object) (MuJoCo takes the larger of a pair), hold at
+    most 2 mu F / g. An upper bound: the lift's acceleration and a grip off the centre of mass need more."""
+    return 2.0 * max(self.pad_friction, float(object_friction)) * self.finger_force / GRAVITY
 
   def to_dict(self) -> dict:
     d = dataclasses.asdict(self)
