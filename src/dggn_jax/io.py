@@ -10,13 +10,16 @@ from pathlib import Path
 
 import numpy as np
 
+TEMP_PREFIX, TEMP_SUFFIX = ".", ".tmp"  # a writer's temporary file beside PATH: .NAME.XXXX.tmp
+TEMP_GLOB = f"{TEMP_PREFIX}*{TEMP_SUFFIX}"  # what a killed writer may leave behind
+
 
 @contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "wb"):
   """Open a temporary file beside ``path``; on clean exit it replaces ``path`` in one rename."""
   path = Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TEMP_PREFIX}{path.name}.", suffix=TEMP_SUFFIX)
   try:
     with os.fdopen(fd, mode) as fh:
       yield fh

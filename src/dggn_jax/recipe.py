@@ -259,6 +259,7 @@ def _check_sections(recipe: Recipe) -> None:
   (or quietly clip) only after the data and training stages before it have run."""
   from dggn_jax.objects.sets import STANDARD_SETS
   from dggn_jax.plan_eval import make_planner
+  from dggn_jax.render_cli import BACKENDS as RENDER_BACKENDS
   from dggn_jax.rig import DEFAULT_RIG
 
   def at_least(section: str, name: str, low: int, why: str = "") -> None:
@@ -280,8 +281,9 @@ def _check_sections(recipe: Recipe) -> None:
   for name, low, why in (("scenes_per_object", 1, ""), ("seed", 0, ""), ("workers", 0, " (0 = all cores)"),
                          ("image_size", 1, "")):
     at_least("render", name, low, why)
-  if recipe.render.backend not in ("mujoco", "mjx"):
-    raise ValueError(f"[render] backend must be 'mujoco' or 'mjx', got {recipe.render.backend!r}")
+  if recipe.render.backend not in RENDER_BACKENDS:
+    raise ValueError(f"[render] backend must be {' or '.join(map(repr, RENDER_BACKENDS))}, "
+                     f"got {recipe.render.backend!r}")
   if not recipe.evaluate.elevations:
     raise ValueError("[evaluate] elevations is empty; give the rig elevations to tabulate, e.g. [15, 30, 45, 60]")
   for e in recipe.evaluate.elevations:

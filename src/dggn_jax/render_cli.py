@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 TRAIN_ELEVATIONS_DEG = (15.0, 45.0)
+BACKENDS = ("mujoco", "mjx")  # ray casters: C MuJoCo (CPU processes), mujoco.mjx.ray (JAX)
 
 _WORKER_SETS: dict = {}
 
@@ -49,7 +50,7 @@ def register(subparsers) -> None:
                  help="all 32 rig views, or the 16 of the training elevations (15, 45 deg)")
   p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                  help="processes rendering scenes in parallel (default: all CPUs)")
-  p.add_argument("--backend", choices=("mujoco", "mjx"), default="mujoco",
+  p.add_argument("--backend", choices=BACKENDS, default="mujoco",
                  help="ray caster: C MuJoCo (CPU processes) or mujoco.mjx.ray (JAX, one process)")
   p.add_argument("--image-size", type=int, default=None,
                  help="square image size in pixels (default: the paper's 128; smaller for quick CPU runs)")
@@ -179,8 +180,8 @@ def render_workdir(objects_dir, workdir, *, scenes_per_object: int = 2, seed: in
   workers = int(workers)
   if workers < 1:
     raise ValueError(f"workers must be >= 1, got {workers}")
-  if backend not in ("mujoco", "mjx"):
-    raise ValueError(f"backend must be 'mujoco' or 'mjx', got {backend!r}")
+  if backend not in BACKENDS:
+    raise ValueError(f"backend must be {' or '.join(map(repr, BACKENDS))}, got {backend!r}")
   if backend == "mjx" and workers != 1:
     workers = 1  # one JAX process owns the accelerator
   if object_set is not None and workers != 1:

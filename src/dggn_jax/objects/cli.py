@@ -80,11 +80,11 @@ def _import(args) -> int:
     print(f"added {e.name}: {e.category}/{e.split}, {e.num_pieces} pieces ({e.source.get('decomposition')}), "
           f"max {e.max_piece_vertices} vertices, {e.mass:.3f} kg")
     friction = s.asset(e.name).friction
-    if e.mass > hand.max_held_mass(friction):
+    held = hand.max_held_mass(friction)
+    if e.mass > held:
       print(f"note: {e.name} weighs {e.mass:g} kg, more than the standard hand can hold (2 pads x "
-            f"{hand.finger_force:g} N x friction {max(hand.pad_friction, friction):g} = "
-            f"{hand.max_held_mass(friction):.1f} kg at most): every grasp of it will fail unless the hand is "
-            "stronger (a recipe's [gripper] finger_force, or dggn label --gripper finger_force=...)")
+            f"{hand.finger_force:g} N x friction {max(hand.pad_friction, friction):g} = {held:.1f} kg at most): "
+            "every grasp of it will fail unless the hand is stronger (a recipe's [gripper] finger_force, or dggn label --gripper finger_force=...)")
   missing = s.empty_splits()
   if missing:
     print(f"note: the set has no {' and no '.join(missing)} objects yet; the pipeline trains on the train "

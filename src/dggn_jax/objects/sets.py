@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dggn_jax.io import atomic_write_json, read_json
+from dggn_jax.io import TEMP_GLOB, atomic_write_json, read_json
 from dggn_jax.objects.asset import CATEGORIES, ObjectAsset, check_category
 from dggn_jax.objects.generators import GENERATOR_VERSION, generate_object
 
@@ -260,7 +260,7 @@ def _refuse_foreign_contents(root: Path) -> None:
       foreign.append("objects")
     else:
       foreign += [f"objects/{p.name}" for p in objects.iterdir()
-                  if not (p.is_file() and (p.suffix == ".npz" or (p.name.startswith(".") and p.suffix == ".tmp")))]
+                  if not (p.is_file() and (p.suffix == ".npz" or p.match(TEMP_GLOB)))]
   if foreign:
     shown = ", ".join(sorted(foreign)[:5]) + (", ..." if len(foreign) > 5 else "")
     raise FileExistsError(f"{root} is not empty and holds no object set ({shown}); an object set needs a "
@@ -316,7 +316,7 @@ def generate_set(out_dir: str | os.PathLike, per_category: dict[str, int] | int,
   manifest = _manifest(header, entries, root)
   atomic_write_json(root / MANIFEST, manifest)
   keep = {e.path.name for e in entries}
-  for stale in [*(root / "objects").glob("*.npz"), *(root / "objects").glob(".*.tmp")]:  # + a killed writer's
+  for stale in [*(root / "objects").glob("*.npz"), *(root / "objects").glob(TEMP_GLOB)]:  # + a killed writer's
     if stale.name not in keep:
       stale.unlink()
   return ObjectSet(root, manifest)
