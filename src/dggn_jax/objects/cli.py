@@ -84,7 +84,8 @@ def _import(args) -> int:
     if e.mass > held:
       print(f"note: {e.name} weighs {e.mass:g} kg, more than the standard hand can hold (2 pads x "
             f"{hand.finger_force:g} N x friction {max(hand.pad_friction, friction):g} = {held:.1f} kg at most): "
-            "every grasp of it will fail unless the hand is stronger (a recipe's [gripper] finger_force, or dggn label --gripper finger_force=...)")
+            "every grasp of it will fail unless the hand is stronger (a recipe's [gripper] finger_force, "
+            "or dggn label --gripper finger_force=...)")
   missing = s.empty_splits()
   if missing:
     print(f"note: the set has no {' and no '.join(missing)} objects yet; the pipeline trains on the train "
