@@ -4,7 +4,8 @@
 # and agreement (#4). Needs the mujoco / mujoco-mjx / trimesh wheels in .whl/ (see the device
 # README); writes JSON under $OUT. Each part's limit (seconds) is an environment variable; 0 skips
 # it: TRAIN_LIMIT (100), PROFILE_LIMIT (200, variants in PROFILE_VARIANTS), RENDER_LIMIT (50),
-# LABEL_LIMIT (180), DATA_LIMIT (0: the paper-scale recipe's data factory, stages objects, render,
+# C_LIMIT (60: the C MuJoCo labeller alone on all cores, bench_c_labeller.py), LABEL_LIMIT (180),
+# DATA_LIMIT (0: the paper-scale recipe's data factory, stages objects, render,
 # label and eval_label with C MuJoCo labels on all cores, for #7's stage table; its stages.json
 # comes back as $OUT/vr101_data_stages.json); TRAIN_ARGS are passed to bench_train.py;
 # PREGRASP_LIMIT (0) times the outcome stages again without the gripper drawn into the images
@@ -20,6 +21,7 @@ part ${PREGRASP_LIMIT:-0} python benchmarks/bench_train.py --mode gpu --time-bud
 part ${PROFILE_LIMIT:-200} python benchmarks/profile_mjx_step.py --object cup_000 --batch 8192 --steps 50 \
   --variants ${PROFILE_VARIANTS:-label iter1 nocontact} --out $OUT/profile_step_gpu.json
 part ${RENDER_LIMIT:-50} python benchmarks/bench_render.py --backend mjx --sections 32 128 --scenes 8 --workers 16 --out $OUT/render_gpu.json
+part ${C_LIMIT:-60} python benchmarks/bench_c_labeller.py --out $OUT/c_labeller_gpu_host.json
 part ${LABEL_LIMIT:-180} python benchmarks/bench_label.py --batch 8192 --repeats 2 --agree 400 --time-budget $(( ${LABEL_LIMIT:-180} - 90 )) --out $OUT
 part ${DATA_LIMIT:-0} python -m dggn_jax.cli reproduce --recipe data_gen/vr_grasping_101.toml --workdir runs/vr101 \
   --stages objects render label eval_label --set 'label.job.backend="mujoco"' \

@@ -123,3 +123,61 @@ def test_multiprocessing_reference_equals_serial(box_trials):
   for k in ("success", "valid", "in_collision", "held"):
     np.testing.assert_array_equal(back[k], ref[k][11::-1])
     assert none[k].shape == (0,)
+
+
+def _stepped_trial(tm, action):
+  """The C trial stepped from Python one ``mj_step`` at a time, checking the state after each step:
+  the independent reference for the rollout-based ``reference_trial`` (bit-identical physics)."""
+  import mujoco
+  from dggn_jax.sim.model import PARK_POS
+  from dggn_jax.sim.reference import _place, contacts, initial_collision
+  from dggn_jax.sim.trial import lift_profile
+  m, s = tm.mj_model, tm.settings
+  data = mujoco.MjData(m)
+  action = np.asarray(action, np.float64)
+  finite = bool(np.all(np.isfinite(action)))
+  in_collision = initial_collision(tm, action if finite else np.array(PARK_POS + (0.0,) * 3))
+  out = {"success": False, "valid": False, "in_collision": in_collision, "held": False,
+         "object_rise": 0.0}
+  if not finite:
+    return out
+  if s.early_exit and in_collision:
+    return dict(out, valid=True)
+
+  def pads():
+    dist, geom = contacts(data)
+    hit = [np.any((((geom[:, 0] == f) & np.isin(geom[:, 1], tm.object_geoms))
+                   | ((geom[:, 1] == f) & np.isin(geom[:, 0], tm.object_geoms))) & (dist < 0))
+           for f in tm.finger_geoms]
+    return bool(hit[0] and hit[1])
+
+  _place(tm, m, data, action)
+  data.ctrl[:] = tm.gripper.finger_travel
+  z0 = float(action[2])  # the lift profile is float32 (as MJX's), so z0 + it is float32 too
+  z = np.concatenate([np.full(s.close_steps, z0), z0 + lift_profile(s.lift_steps, s.lift_height),
+                      np.full(s.hold_steps, z0 + s.lift_height)])
+  for i in range(s.total_steps):
+    if s.early_exit and i == s.close_steps and not pads():
+      return dict(out, valid=True)
+    data.mocap_pos[0, 2] = z[i]
+    mujoco.mj_step(m, data)
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()
+            and np.abs(data.qvel).max() < s.max_speed):
+      return out
+  rise = float(data.qpos[tm.object_qposadr + 2] - m.qpos0[tm.object_qposadr + 2])
+  held = pads()
+  return {"success": held and not in_collision and rise >= s.min_object_rise, "valid": True,
+          "in_collision": in_collision, "held": held, "object_rise": rise}
+
+
+@pytest.mark.parametrize("early_exit", [False, True])
+def test_rollout_reference_equals_stepping_from_python(box_trials, early_exit):
+  tm, actions, _, ref = box_trials
+  if early_exit:
+    tm = build_trial_model(BOX, ObjectPose((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)),
+                           settings=SETTINGS.replace(early_exit=True))
+    ref = reference_trials(tm, actions[:16])
+  rows = [_stepped_trial(tm, a) for a in actions[:16].astype(np.float64)]
+  for k in ref:  # exactly: the same mj_step calls on the same numbers
+    np.testing.assert_array_equal(ref[k][:16], np.array([r[k] for r in rows]), err_msg=k)
+  assert ref["success"][:16].any() and not ref["success"][:16].all()
