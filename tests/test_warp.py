@@ -87,3 +87,14 @@ def test_warp_label_job_writes_valid_shards_that_agree_with_c_mujoco(tmp_path):
     agree += int(np.sum(a_w["label"] == a_c["label"]))
     total += len(a_w["label"])
   assert total > 0 and agree / total >= MIN_AGREEMENT, (agree, total)
+
+
+def test_mismatched_mujoco_and_mjx_name_the_versions(box_trials, monkeypatch):
+  import dggn_jax.sim.warp as warp_mod
+
+  def put_model(*_, **__):  # what mujoco-mjx 4.1.0 does on mujoco 4.2.0
+    raise AttributeError("'mujoco._structs.MjModel' object has no attribute 'nefm0dof'")
+
+  monkeypatch.setattr(warp_mod.mjx, "put_model", put_model)
+  with pytest.raises(ImportError, match=r"mujoco-mjx .*Warp backend does not work with mujoco .*nefm0dof"):
+    WarpLabeller(box_trials[0], 4)

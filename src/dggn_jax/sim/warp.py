@@ -28,6 +28,7 @@ raises an ImportError that says so when it is missing.
 
 from __future__ import annotations
 
+import importlib.metadata
 import time
 
 import jax
@@ -46,6 +47,13 @@ from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_
 # the pool is shared, so a crowded grasp borrows from the others.
 CONTACTS_PER_GRASP = 128
 ROWS_PER_GRASP = 768
+
+
+def _version(package: str) -> str:
+  try:
+    return importlib.metadata.version(package)
+  except importlib.metadata.PackageNotFoundError:
+    return "(not installed)"
 
 
 def _warp_available() -> bool:
@@ -69,7 +77,12 @@ def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTAC
   s = tm.settings
 
   def put(m):
-    model = mjx.put_model(m, impl="warp")
+    try:
+      model = mjx.put_model(m, impl="warp")
+    except AttributeError as e:  # an MjModel field that this mujoco-mjx expects is not there
+      raise ImportError(f"mujoco-mjx {_version('mujoco-mjx')}'s Warp backend does not work with "
+                        f"mujoco {_version('mujoco')} ({e}); install a matching pair, e.g. "
+                        "pip install 'dggn_jax[warp]' (mujoco 4.1 with mujoco-mjx 4.1)") from e
     # MuJoCo Warp prints a line per world and step when the solver stops at its iteration limit,
     # which the labelling preset's 10 iterations do by design; the overflows that would make
     # labels wrong (contacts, constraint rows) stay reported and are checked here as well.
