@@ -4,7 +4,8 @@ trial is checked against, and the speed peer of the benchmark (``run_reference``
 Outcome definitions are those of ``dggn_jax.sim.trial`` (read its docstring); this module mirrors
 it: place + ``mj_forward``, close, smooth-step lift, hold, check. The phases run as
 ``mujoco.rollout`` calls (C loops over ``mj_step``, bit-identical to stepping from Python, which
-cost as much again in per-step overhead: 1.5-1.9x more grasps/s a core, measured on six objects).
+cost as much again in per-step overhead): 1.5-1.7x the grasps/s over six categories on 2 cores
+(``benchmarks/bench_c_labeller.py``; ``benchmarks/results/c_labeller*_cpu.json``).
 """
 
 from __future__ import annotations
