@@ -137,6 +137,31 @@ def test_the_gripper_section_is_one_hand_for_labels_plans_and_the_model(tmp_path
   pipeline.Pipeline(plain, tmp_path, progress=False)
 
 
+def test_a_folder_of_other_files_is_refused_as_a_workdir_and_left_as_it_was(tmp_path, capsys):
+  """Without recipe.json, a workdir may hold only what dggn writes (a `dggn render`/`label` workdir,
+  hidden files); a folder of other files is refused before anything is written into it."""
+  plain = recipe_from_dict({}, "plain.toml")
+  made_by_dggn = tmp_path / "w"
+  (made_by_dggn / "renders").mkdir(parents=True)
+  (made_by_dggn / "scenes.json").write_text("[]")
+  (made_by_dggn / ".DS_Store").write_text("")
+  pipeline.Pipeline(plain, made_by_dggn, progress=False)
+  assert (made_by_dggn / "recipe.json").exists()
+  project = tmp_path / "project"
+  project.mkdir()
+  for name in ("paper.tex", "results", "a", "b", "c", "d", "e"):
+    (project / name).write_text("mine")
+  before = sorted(p.name for p in project.iterdir())
+  with pytest.raises(ValueError, match=r"not a dggn workdir \(no recipe.json\) and holds other files "
+                                       r"\(a, b, c, d, e and 1 more\).*new or empty --workdir"):
+    pipeline.Pipeline(plain, project, progress=False)
+  recipe = tmp_path / "plain.toml"
+  recipe.write_text('name = "plain"\n[objects]\nset = "quickstart"\n')
+  assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(project), "--no-progress"]) == 2
+  assert "not a dggn workdir" in capsys.readouterr().err
+  assert sorted(p.name for p in project.iterdir()) == before and (project / "results").read_text() == "mine"
+
+
 def test_overrides():
   raw = {}
   apply_override(raw, "shape.steps=12")

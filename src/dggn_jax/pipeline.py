@@ -37,6 +37,9 @@ STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn
           "evaluate", "plan", "report")
 TRAIN_RUNS = {"train_shape": ("dggn", "shape"), "train_dggn": ("dggn", "outcome"),
               "train_baseline": ("baseline", "outcome")}
+# What the stages (and ``dggn render`` / ``label`` / ``train`` on a workdir) write at its top level.
+WORKDIR_ENTRIES = frozenset({"objects", "scenes.json", "renders", "labels", "labels_eval", "train", "results",
+                             "report", "xla_cache", "recipe.json", "stages.json"})
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:
@@ -58,6 +61,8 @@ class Pipeline:
     """A workdir belongs to one recipe's data sections; later sections may change (retraining)."""
     path = self.workdir / "recipe.json"
     mine = json.loads(json.dumps(self.recipe.to_dict()))  # tuples as the stored JSON has them
+    if not path.exists():
+      self._check_foreign_entries()
     if path.exists():
       old = read_json(path)
       for k in ("objects", "render", "label", "eval_label", "gripper"):
@@ -67,6 +72,17 @@ class Pipeline:
           raise ValueError(f"{self.workdir} was made with another [{k}] section ({old.get(k)} vs "
                            f"{mine[k]}); use a new --workdir for this recipe")
     atomic_write_json(path, mine)
+
+  def _check_foreign_entries(self) -> None:
+    """A workdir without ``recipe.json`` holds nothing a run did not write: the stages would write
+    ``objects/``, ``results/``, ``report/``... beside (and over) whatever else is there."""
+    foreign = sorted(p.name for p in self.workdir.iterdir()
+                     if p.name not in WORKDIR_ENTRIES and not p.name.startswith("."))
+    if foreign:
+      shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
+      raise ValueError(f"{self.workdir} is not a dggn workdir (no recipe.json) and holds other files "
+                       f"({shown}); the stages would write {', '.join(sorted(WORKDIR_ENTRIES - {'xla_cache'}))} "
+                       "there. Use a new or empty --workdir")
 
   def _record(self, stage: str, seconds: float, info: dict, completed: bool = True) -> None:
     """``W/stages.json``: per stage the last call's seconds and info, and every call's seconds

@@ -22,7 +22,8 @@ _STAGE_COMMANDS = {"evaluate": "outcome accuracy by category x elevation and sha
 _USAGE = __doc__.split("\n", 2)[2]
 _WORKDIR_HELP = ("the run's directory: every stage writes its outputs here and a re-run resumes from "
                  "them; its data sections ([objects], [render], [label], [eval_label], [gripper]) "
-                 "are fixed by its first run, later sections may change")
+                 "are fixed by its first run, later sections may change; a new one must be empty "
+                 "or hold only what dggn writes")
 
 
 def enable_compile_cache(path: Path) -> None:
@@ -42,11 +43,11 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   from dggn_jax.pipeline import STAGES, Pipeline
   from dggn_jax.recipe import load_recipe
   recipe = load_recipe(recipe_name, overrides or ())
-  if compile_cache:
-    enable_compile_cache(Path(workdir) / "xla_cache")
   stages = list(stages or STAGES)
   t0 = time.perf_counter()
-  pipe = Pipeline(recipe, workdir, progress=progress)
+  pipe = Pipeline(recipe, workdir, progress=progress)  # checks the workdir before anything is written
+  if compile_cache:
+    enable_compile_cache(Path(workdir) / "xla_cache")
   # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit
   previous = signal.signal(signal.SIGTERM, _terminated)
   try:
