@@ -63,7 +63,7 @@ class Pipeline:
     mine = json.loads(json.dumps(self.recipe.to_dict()))  # tuples as the stored JSON has them
     if not path.exists():
       self._check_foreign_entries()
-    if path.exists():
+    else:
       old = read_json(path)
       for k in ("objects", "render", "label", "eval_label", "gripper"):
         # a field newer than the stored recipe counts as equal while it holds its default
