@@ -21,14 +21,14 @@ from __future__ import annotations
 import platform
 from pathlib import Path
 
+from dggn_jax import layout
 from dggn_jax.evaluate import se_points
 from joint_finetune import (compare_accuracy, copy_parts, eval_grasps, finished_workdir, model_setting, rerun,
                             trained_model, write_result)
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so a camera-frame run can use it as it is).
-_SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
-           "train/dggn-shape", "xla_cache")
+_SHARED = (*layout.DATA_ENTRIES, layout.run_entry("dggn", "shape"))
 
 
 def main(argv=None) -> int:

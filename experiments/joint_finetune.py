@@ -23,16 +23,16 @@ import sys
 import time
 from pathlib import Path
 
+from dggn_jax import layout
 from dggn_jax.evaluate import se_points
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network.
-_SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
-           "train/dggn-shape", "train/baseline-outcome", "xla_cache")
+_SHARED = (*layout.DATA_ENTRIES, layout.run_entry("dggn", "shape"), layout.run_entry("baseline", "outcome"))
 
 
 def accuracy(workdir: Path, model: str = "dggn") -> dict:
   """Outcome accuracy (%) per elevation, all categories, of ``model`` in a workdir's evaluation."""
-  ev = json.loads((workdir / "results" / "evaluation.json").read_text())
+  ev = json.loads(layout.evaluation_file(workdir).read_text())
   return {elev: cells["all"] for elev, cells in ev["outcome"][model].items()}
 
 
@@ -43,7 +43,7 @@ def trained_model(workdir: Path, model: str = "dggn"):
   so that a rerun changes only what the experiment means to change."""
   from dggn_jax.models import ModelConfig
   from dggn_jax.train.checkpoint import load_config
-  path = workdir / "train" / f"{model}-outcome" / "checkpoints"
+  path = layout.run_dir(workdir, model, "outcome") / "checkpoints"
   if not (path / "config.json").exists():
     raise SystemExit(f"{workdir} has no trained {model} outcome network ({path}); run the pipeline first")
   return ModelConfig.from_dict(load_config(path)["model"])
@@ -79,7 +79,7 @@ def copy_parts(src: Path, dest: Path, names) -> None:
 
 def eval_grasps(workdir: Path) -> int:
   """Number of balanced test grasps in a finished workdir's evaluation."""
-  ev = json.loads((workdir / "results" / "evaluation.json").read_text())
+  ev = json.loads(layout.evaluation_file(workdir).read_text())
   return sum(ev["eval_grasps"].values())
 
 
@@ -94,7 +94,7 @@ def finished_workdir(argv, description: str, add_arguments=None) -> tuple[argpar
     add_arguments(ap)
   args = ap.parse_args(argv)
   workdir = Path(args.workdir)
-  if not (workdir / "results" / "evaluation.json").exists():
+  if not layout.evaluation_file(workdir).exists():
     raise SystemExit(f"{workdir} has no results/evaluation.json: run the pipeline to 'evaluate' first")
   return args, workdir
 
@@ -119,13 +119,13 @@ def write_result(result: dict, out: Path) -> None:
 
 def _train_seconds(workdir: Path) -> list:
   """Wall time of each call of the train_dggn stage (the first trains; a resumed one checks)."""
-  rec = json.loads((workdir / "stages.json").read_text())["train_dggn"]
+  rec = json.loads(layout.stages_file(workdir).read_text())["train_dggn"]
   return [c["seconds"] for c in rec.get("calls", [{"seconds": rec["seconds"]}])]
 
 
 def main(argv=None) -> int:
   args, frozen = finished_workdir(argv, __doc__)
-  recipe_json = json.loads((frozen / "recipe.json").read_text())
+  recipe_json = json.loads(layout.recipe_file(frozen).read_text())
   if not recipe_json["outcome"].get("freeze_shape", True):
     raise SystemExit(f"{frozen} was trained jointly already; give the paper's (frozen) workdir")
   joint = frozen.with_name(frozen.name + "_joint")  # an existing one resumes

@@ -26,21 +26,21 @@ import json
 import platform
 from pathlib import Path
 
+from dggn_jax import layout
 from dggn_jax.evaluate import se_points
 from joint_finetune import (accuracy, compare_accuracy, copy_parts, eval_grasps, finished_workdir, model_setting,
                             rerun, trained_model, write_result)
 
 # What the copy takes from the finished workdir: data, renders, labels and the shape network
 # (keyed by the fields it is built by, so the gripper run uses it as it is).
-_SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json",
-           "train/dggn-shape", "xla_cache")
+_SHARED = (*layout.DATA_ENTRIES, layout.run_entry("dggn", "shape"))
 _MODELS = ("dggn", "baseline")
 
 
 def _stage_seconds(workdir: Path, models=_MODELS) -> dict:
   """Wall time of the longest completed call of each outcome training stage (the one that trained;
   later calls only found the finished checkpoint)."""
-  stages = json.loads((workdir / "stages.json").read_text())
+  stages = json.loads(layout.stages_file(workdir).read_text())
   out = {}
   for m in models:
     rec = stages[f"train_{m}"]
@@ -54,7 +54,7 @@ def _baseline_seed(args, scene: Path, gripper: Path, seed: int, frame: str) -> d
   out = {}
   for kind, src in (("scene", scene), ("gripper", gripper)):
     w = src.with_name(f"{src.name}_baseline_seed{seed}")
-    copy_parts(src, w, _SHARED + ("train/dggn-outcome",))  # DGGN as it is: only the baseline trains
+    copy_parts(src, w, (*_SHARED, layout.run_entry("dggn", "outcome")))  # DGGN as it is: only the baseline trains
     rerun(args.recipe, w, ["train_baseline", "evaluate"], model_setting("pregrasp", kind), f"baseline.seed={seed}", frame)
     out[kind] = accuracy(w, "baseline")
   return out

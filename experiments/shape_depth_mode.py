@@ -23,10 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from dggn_jax import layout
 from joint_finetune import copy_parts, rerun, write_result
 
 _DATA_STAGES = ("objects", "render", "label", "eval_label")
-_SHARED = ("objects", "renders", "labels", "labels_eval", "scenes.json", "recipe.json", "xla_cache")
+_SHARED = layout.DATA_ENTRIES
 MODES = ("hard", "blend", "expected")
 
 
@@ -54,7 +55,7 @@ def train_and_score(recipe: str, base: Path, mode: str, seed: int, steps: int | 
   sets = [f'model.depth_mode="{mode}"', f"shape.seed={seed}"] + ([f"shape.steps={steps}"] if steps else [])
   rerun(recipe, dest, ["train_shape"], *sets)
   shape = Pipeline(load_recipe(recipe, sets), dest, progress=False).shape_quality()
-  stage = json.loads((dest / "stages.json").read_text())["train_shape"]
+  stage = json.loads(layout.stages_file(dest).read_text())["train_shape"]
   calls = [c["seconds"] for c in stage.get("calls", [{"seconds": stage["seconds"]}])]
   return {"depth_mode": mode, "seed": seed, "workdir": str(dest),
           "test_voxel_iou": round(shape["test"]["voxel_iou"], 4),
@@ -74,7 +75,7 @@ def main(argv=None) -> int:
     mine = [r for r in rows if r["depth_mode"] == m]
     summary[m] = {k: round(float(np.mean([r[k] for r in mine])), 4 if "iou" in k else 1)
                   for k in ("test_voxel_iou", "train_voxel_iou", "test_depth_l1_mm", "train_depth_l1_mm")}
-  recipe_json = json.loads((base / "recipe.json").read_text())
+  recipe_json = json.loads(layout.recipe_file(base).read_text())
   result = {"experiment": "shape network pre-training with each projector depth mode",
             "recipe": args.recipe, "shape_steps": args.steps or recipe_json["shape"]["steps"],
             "seeds": args.seeds, "rows": rows, "mean_over_seeds": summary,

@@ -128,8 +128,9 @@ def test_one_and_four_devices_give_the_same_labels(labelled, tmp_path):
 def test_label_cli_reads_a_render_workdir(tmp_path):
   """`dggn label --workdir W --objects DIR` labels the scenes of W/scenes.json into W/labels."""
   from dggn_jax import scenes
+  from dggn_jax.layout import labels_dir
   from dggn_jax.objects import generate_set
-  from dggn_jax.sim.cli import _workdir_scenes, default_out
+  from dggn_jax.sim.cli import _workdir_scenes
   objset = generate_set(tmp_path / "objs", per_category={"cup": 1}, seed=0, name="one")
   made = scenes.sample_scenes(objset, 2, seed=0)
   scenes.save_scenes(tmp_path / "w" / "scenes.json", made)
@@ -138,7 +139,7 @@ def test_label_cli_reads_a_render_workdir(tmp_path):
   got = _workdir_scenes(tmp_path / "w", tmp_path / "objs")
   assert [g[0] for g in got] == [s.scene_id for s in made]
   assert [g[2] for g in got] == [s.pose for s in made] and got[0][1].name == "cup_000"
-  assert default_out(tmp_path / "w", False) == tmp_path / "w" / "labels"  # what training reads
+  assert labels_dir(tmp_path / "w", False) == tmp_path / "w" / "labels"  # what training reads
   with pytest.raises(ValueError, match="no scenes of split"):
     _workdir_scenes(tmp_path / "w", tmp_path / "objs", ["test"])  # one cup: train split only
 

@@ -195,6 +195,10 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress"]) == 0
   stages = json.loads((work / "stages.json").read_text())
   assert set(stages) == set(pipeline.STAGES)
+  # The run's top level is what the layout names (what a reused workdir may hold), all of it.
+  from dggn_jax import layout
+  wrote = {p.name for p in work.iterdir()}
+  assert wrote <= layout.ENTRIES and layout.ENTRIES - {"xla_cache"} <= wrote, wrote ^ layout.ENTRIES
   from dggn_jax.data.shards import read_shard
   for shard in [*(work / "labels").glob("shard_*.npz"), *(work / "labels_eval").glob("shard_*.npz")]:
     assert read_shard(shard)[1]["gripper"]["max_opening"] == 0.09, shard

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dggn_jax import layout
 from dggn_jax.io import atomic_write_json, read_json
 from dggn_jax.recipe import Recipe
 
@@ -37,13 +38,10 @@ STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn
           "evaluate", "plan", "report")
 TRAIN_RUNS = {"train_shape": ("dggn", "shape"), "train_dggn": ("dggn", "outcome"),
               "train_baseline": ("baseline", "outcome")}
-# What the stages (and ``dggn render`` / ``label`` / ``train`` on a workdir) write at its top level.
-WORKDIR_ENTRIES = frozenset({"objects", "scenes.json", "renders", "labels", "labels_eval", "train", "results",
-                             "report", "xla_cache", "recipe.json", "stages.json"})
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:
-  return Path(recipe.objects.path) if recipe.objects.path else Path(workdir) / "objects"
+  return Path(recipe.objects.path) if recipe.objects.path else layout.objects_dir(workdir)
 
 
 class Pipeline:
@@ -59,7 +57,7 @@ class Pipeline:
   # ------------------------------------------------------------------------------------------------
   def _check_recipe(self) -> None:
     """A workdir belongs to one recipe's data sections; later sections may change (retraining)."""
-    path = self.workdir / "recipe.json"
+    path = layout.recipe_file(self.workdir)
     mine = json.loads(json.dumps(self.recipe.to_dict()))  # tuples as the stored JSON has them
     if not path.exists():
       self._check_foreign_entries()
@@ -77,18 +75,18 @@ class Pipeline:
     """A workdir without ``recipe.json`` holds nothing a run did not write: the stages would write
     ``objects/``, ``results/``, ``report/``... beside (and over) whatever else is there."""
     foreign = sorted(p.name for p in self.workdir.iterdir()
-                     if p.name not in WORKDIR_ENTRIES and not p.name.startswith("."))
+                     if p.name not in layout.ENTRIES and not p.name.startswith("."))
     if foreign:
       shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
       raise ValueError(f"{self.workdir} is not a dggn workdir (no recipe.json) and holds other files "
-                       f"({shown}); the stages would write {', '.join(sorted(WORKDIR_ENTRIES - {'xla_cache'}))} "
+                       f"({shown}); the stages would write {', '.join(sorted(layout.ENTRIES - {layout.XLA_CACHE}))} "
                        "there. Use a new or empty --workdir")
 
   def _record(self, stage: str, seconds: float, info: dict, completed: bool = True) -> None:
     """``W/stages.json``: per stage the last call's seconds and info, and every call's seconds
     (``calls``; one interrupted by a signal or an error has ``completed: false``), so a stage that
     took several calls (a resumed run) shows what it cost in all (``seconds_all_calls``)."""
-    path = self.workdir / "stages.json"
+    path = layout.stages_file(self.workdir)
     rec = read_json(path) if path.exists() else {}
     now = time.strftime("%Y-%m-%d %H:%M:%S")
     prev = rec.get(stage, {})
@@ -148,15 +146,15 @@ class Pipeline:
                           workers=r.workers or os.cpu_count() or 1, backend=r.backend,
                           progress=self.progress, rig=rig)
 
-  def _label(self, which: str, splits: list[str], out: str) -> dict:
+  def _label(self, which: str, splits: list[str], balanced: bool) -> dict:
     from dggn_jax.sim.cli import _workdir_scenes
     from dggn_jax.sim.label import label_scenes
     scenes = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), splits)
     section = getattr(self.recipe, which)
     t0 = time.perf_counter()
     stats: dict = {}
-    paths = label_scenes(scenes, self.workdir / out, self.recipe.trial_settings(which), section.seed,
-                         job=self.recipe.label_job(which), gripper=self.recipe.gripper,
+    paths = label_scenes(scenes, layout.labels_dir(self.workdir, balanced), self.recipe.trial_settings(which),
+                         section.seed, job=self.recipe.label_job(which), gripper=self.recipe.gripper,
                          progress=self.progress, stats=stats)
     from dggn_jax.data.shards import read_meta  # label_scenes wrote or validated each shard
     counts = [read_meta(p)["counts"] for p in paths]
@@ -168,18 +166,17 @@ class Pipeline:
             **({"mjx": _mjx_summary(stats)} if stats.get("groups") else {})}
 
   def stage_label(self) -> dict:
-    return self._label("label", ["train", "val"], "labels")
+    return self._label("label", ["train", "val"], balanced=False)
 
   def stage_eval_label(self) -> dict:
-    return self._label("eval_label", ["test"], "labels_eval")
+    return self._label("eval_label", ["test"], balanced=True)
 
   # ------------------------------------------------------------------------------------------------
   def model_config(self, model: str):
     return dataclasses.replace(self.recipe.model, use_geometry=model == "dggn")
 
   def run_dir(self, model: str, stage: str) -> Path:
-    from dggn_jax.train.cli import run_dir
-    return run_dir(self.workdir, model, stage)
+    return layout.run_dir(self.workdir, model, stage)
 
   def params(self, model: str, stage: str):
     from dggn_jax.train.cli import load_params
@@ -201,18 +198,20 @@ class Pipeline:
   def stage_data(self):
     if self._stage_data is None:
       from dggn_jax.train.datasets import load_stage_data
-      self._check_hand("labels")
+      self._check_hand(balanced=False)
       self._stage_data = load_stage_data(self.workdir, grasps=True)
     return self._stage_data
 
-  def _check_hand(self, label_dir: str) -> None:
-    """The shards of ``W/label_dir`` were labelled with the recipe's hand (shards labelled apart,
-    with ``dggn label --gripper``, may not have been), which the outcome networks draw."""
+  def _check_hand(self, balanced: bool) -> None:
+    """The shards of ``W/labels`` (``balanced``: ``W/labels_eval``) were labelled with the recipe's
+    hand (shards labelled apart, with ``dggn label --gripper``, may not have been), which the outcome
+    networks draw."""
     from dggn_jax.data.shards import labelled_gripper
-    hand, mine = labelled_gripper(self.workdir / label_dir), self.recipe.gripper.to_dict()
+    label_dir = layout.labels_dir(self.workdir, balanced)
+    hand, mine = labelled_gripper(label_dir), self.recipe.gripper.to_dict()
     if hand != mine:
       diff = "; ".join(f"{k} {hand[k]} (labels) vs {mine[k]} (recipe)" for k in mine if hand[k] != mine[k])
-      raise ValueError(f"{self.workdir / label_dir} was labelled with another gripper than the recipe's "
+      raise ValueError(f"{label_dir} was labelled with another gripper than the recipe's "
                        f"[gripper] ({diff}): set [gripper] to the labels' hand (--set gripper.KEY=VALUE) "
                        "or label again in a new --workdir")
 
@@ -242,28 +241,28 @@ class Pipeline:
     if self._test_data is None:
       from dggn_jax.scenes import load_scenes
       from dggn_jax.train.datasets import load_grasps, load_renders
-      scenes = [s for s in load_scenes(self.workdir / "scenes.json") if s.split == "test"]
-      self._check_hand("labels_eval")
+      scenes = [s for s in load_scenes(layout.scenes_file(self.workdir)) if s.split == "test"]
+      self._check_hand(balanced=True)
       ids = [s.scene_id for s in scenes]
       views, _ = load_renders(self.workdir, ids)
-      self._test_data = (scenes, views, load_grasps(self.workdir, ids, "labels_eval"))
+      self._test_data = (scenes, views, load_grasps(self.workdir, ids, balanced=True))
     return self._test_data
 
   def view_angles(self, scene_id: str) -> np.ndarray:
-    with np.load(self.workdir / "renders" / f"{scene_id}.npz") as z:
+    with np.load(layout.render_file(self.workdir, scene_id)) as z:
       return np.asarray(z["angles"], np.float64)
 
   def voxels(self, scene_ids) -> np.ndarray:
     out = []
     for sid in scene_ids:
-      with np.load(self.workdir / "renders" / f"{sid}.npz") as z:
+      with np.load(layout.render_file(self.workdir, sid)) as z:
         out.append(z["voxels"])
     return np.stack(out)
 
   def _fingerprint(self, section: str) -> dict:
     return {"section": self.recipe.section_hash(section), "model": self.recipe.section_hash("model"),
             "checkpoints": {f"{m}-{s}": self.checkpoint_step(m, s) for m, s in TRAIN_RUNS.values()},
-            "eval_shards": sorted(p.name for p in (self.workdir / "labels_eval").glob("shard_*.npz"))}
+            "eval_shards": sorted(p.name for p in layout.labels_dir(self.workdir, balanced=True).glob("shard_*.npz"))}
 
   def _cached(self, path: Path, fingerprint: dict):
     if path.exists():
@@ -275,7 +274,7 @@ class Pipeline:
   def stage_evaluate(self) -> dict:
     from dggn_jax import evaluate
     from dggn_jax.models import build
-    path = self.workdir / "results" / "evaluation.json"
+    path = layout.evaluation_file(self.workdir)
     fp = self._fingerprint("evaluate")
     if (hit := self._cached(path, fp)) is not None:
       return {"cached": True, "dggn_all": _all(hit["outcome"]["dggn"])}
@@ -314,7 +313,7 @@ class Pipeline:
     shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
                                             self.voxels([s.scene_id for s in scenes]), view_ids)}
     data = self.stage_data()
-    tv = [s for s in load_scenes(self.workdir / "scenes.json") if s.split in ("train", "val")]
+    tv = [s for s in load_scenes(layout.scenes_file(self.workdir)) if s.split in ("train", "val")]
     train_idx = np.asarray(data.train_scenes)
     shape["train"] = evaluate.shape_quality(
         graphdef, shape_params, self.recipe.model, _take_scenes(data.views, train_idx),
@@ -328,13 +327,13 @@ class Pipeline:
     from dggn_jax.models import build
     from dggn_jax.sim.cli import _workdir_scenes
     from dggn_jax.sim.executor import SceneExecutor
-    path = self.workdir / "results" / "planning.json"
+    path = layout.planning_file(self.workdir)
     fp = self._fingerprint("plan")
     if self._cached(path, fp) is not None:
       return {"cached": True}
     cfg = self.recipe.plan
     scenes, views, _ = self.test_data()
-    shards = [read_shard(self.workdir / "labels_eval" / f"shard_{s.scene_id}.npz")[0] for s in scenes]
+    shards = [read_shard(layout.shard_file(self.workdir, s.scene_id, balanced=True))[0] for s in scenes]
     searches = plan_eval.make_searches(shards, self.view_angles(scenes[0].scene_id), repeats=cfg.repeats,
                                        elevation=cfg.elevation, max_seeds_per_scene=cfg.max_seeds_per_scene,
                                        seed=cfg.seed)
@@ -368,7 +367,7 @@ class Pipeline:
     for name, t in tables.items():
       t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
     from dggn_jax.io import atomic_write_npz
-    atomic_write_npz(self.workdir / "results" / "planning_trajectories.npz", scene=searches.scene,
+    atomic_write_npz(layout.trajectories_file(self.workdir), scene=searches.scene,
                      view=searches.view, seed=searches.seed, initial_action=searches.initial_action,
                      **trajectories)
     atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene))})

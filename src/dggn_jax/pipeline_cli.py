@@ -14,6 +14,8 @@ import signal
 import time
 from pathlib import Path
 
+from dggn_jax import layout
+
 _STAGE_COMMANDS = {"evaluate": "outcome accuracy by category x elevation and shape IoU (Tables I-II)",
                    "plan": "planning success in simulation with both models and planners (Table III)",
                    "report": "the markdown report and its figures"}
@@ -47,7 +49,7 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   t0 = time.perf_counter()
   pipe = Pipeline(recipe, workdir, progress=progress)  # checks the workdir before anything is written
   if compile_cache:
-    enable_compile_cache(Path(workdir) / "xla_cache")
+    enable_compile_cache(layout.cache_dir(workdir))
   # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit
   previous = signal.signal(signal.SIGTERM, _terminated)
   try:
@@ -56,7 +58,7 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
     signal.signal(signal.SIGTERM, previous)
   total = time.perf_counter() - t0
   print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()) + f"; total {total:.0f} s")
-  report = Path(workdir) / "report" / "report.md"
+  report = layout.report_file(workdir)
   if report.exists():
     print(f"report: {report}")
   return 0

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dggn_jax import layout
+
 TRAIN_ELEVATIONS_DEG = (15.0, 45.0)
 BACKENDS = ("mujoco", "mjx")  # ray casters: C MuJoCo (CPU processes), mujoco.mjx.ray (JAX)
 
@@ -71,7 +73,7 @@ def main(args) -> int:
                            backend=args.backend, progress=not args.no_progress, rig=rig)
   print(json.dumps(summary, indent=2))
   if args.sheet:
-    paths = sorted((Path(args.out) / "renders").glob("*.npz"))
+    paths = sorted(layout.renders_dir(args.out).glob("*.npz"))
     print(f"wrote {contact_sheet(paths, args.sheet)}")
   return 0
 
@@ -151,7 +153,7 @@ def _render_task(task) -> tuple[str, int, float]:
 
 def _scenes_for(workdir: Path, object_set, objects_dir, scenes_per_object: int, seed: int, grid):
   from dggn_jax import scenes as scenes_lib
-  path = workdir / "scenes.json"
+  path = layout.scenes_file(workdir)
   meta = {"seed": int(seed), "scenes_per_object": int(scenes_per_object),
           "objects": [e.name for e in object_set.entries], "grid": grid.to_dict()}
   if path.exists():
@@ -190,7 +192,7 @@ def render_workdir(objects_dir, workdir, *, scenes_per_object: int = 2, seed: in
   workdir = Path(workdir)
   object_set = _load_set(objects_dir) if object_set is None else object_set
   all_scenes = _scenes_for(workdir, object_set, objects_dir, scenes_per_object, seed, grid)
-  out_dir = workdir / "renders"
+  out_dir = layout.renders_dir(workdir)
   done = sorted(out_dir.glob("*.npz"))
   if done:  # a resumed run must not mix two rigs in one workdir
     with np.load(done[0]) as z:
@@ -198,8 +200,8 @@ def render_workdir(objects_dir, workdir, *, scenes_per_object: int = 2, seed: in
     if earlier != json.loads(json.dumps(rig.to_dict())):
       raise ValueError(f"{done[0]} was rendered with another camera rig ({earlier['height']}x"
                        f"{earlier['width']} px, ...); render into a new workdir or delete {out_dir}")
-  todo = [s for s in all_scenes if not (out_dir / f"{s.scene_id}.npz").exists()]
-  tasks = [(str(objects_dir), s.to_dict(), str(out_dir / f"{s.scene_id}.npz"), int(seed), views,
+  todo = [s for s in all_scenes if not layout.render_file(workdir, s.scene_id).exists()]
+  tasks = [(str(objects_dir), s.to_dict(), str(layout.render_file(workdir, s.scene_id)), int(seed), views,
             backend, rig.to_dict(), grid.to_dict()) for s in todo]
   _WORKER_SETS[str(objects_dir)] = object_set  # the in-process path (workers == 1) reuses it
   from tqdm import tqdm

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dggn_jax import evaluate, geometry, pregrasp, projector, viz
+from dggn_jax import evaluate, geometry, layout, pregrasp, projector, viz
 from dggn_jax.data.shards import iter_shards
 from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
@@ -204,7 +204,7 @@ def figure_planning(pipe, scenes, views, path: Path, model: str = "dggn", planne
                     n: int = 6) -> Path | None:
   """Planning trajectories drawn on the view each search saw: blue start (a failed grasp), red
   executed failures, green the success; successful searches first."""
-  f = pipe.workdir / "results" / "planning_trajectories.npz"
+  f = layout.trajectories_file(pipe.workdir)
   if not f.exists():
     return None
   with np.load(f) as z:
@@ -261,9 +261,10 @@ def figure_planning_bars(planning: dict, path: Path) -> Path:
 
 def figure_training(workdir: Path, path: Path) -> Path | None:
   charts = []
-  for run, title in (("dggn-shape", "shape network loss"), ("dggn-outcome", "outcome loss (DGGN)"),
-                     ("baseline-outcome", "outcome loss (baseline CNN)")):
-    f = workdir / "train" / run / "metrics.jsonl"
+  for (model, stage), title in ((("dggn", "shape"), "shape network loss"),
+                                (("dggn", "outcome"), "outcome loss (DGGN)"),
+                                (("baseline", "outcome"), "outcome loss (baseline CNN)")):
+    f = layout.run_dir(workdir, model, stage) / "metrics.jsonl"
     if not f.exists():
       continue
     rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
@@ -311,15 +312,15 @@ def _changes_markdown(recipe) -> list[str]:
 def write_report(pipe) -> Path:
   """Write ``W/report/report.md`` and its figures; returns the markdown path."""
   W = pipe.workdir
-  stages = read_json(W / "stages.json") if (W / "stages.json").exists() else {}
+  stages = read_json(layout.stages_file(W)) if layout.stages_file(W).exists() else {}
   if not any("finished" in rec for name, rec in stages.items() if name != "report"):
     raise ValueError(f"nothing to report in {W}: no stage has finished there yet; run the pipeline "
                      f"first (`dggn reproduce --recipe R --workdir {W}`, or `dggn quickstart`)")
-  out = W / "report"
+  out = layout.report_dir(W)
   out.mkdir(parents=True, exist_ok=True)
   recipe = pipe.recipe
-  evaluation = read_json(W / "results" / "evaluation.json") if (W / "results" / "evaluation.json").exists() else None
-  planning = read_json(W / "results" / "planning.json") if (W / "results" / "planning.json").exists() else None
+  evaluation = read_json(layout.evaluation_file(W)) if layout.evaluation_file(W).exists() else None
+  planning = read_json(layout.planning_file(W)) if layout.planning_file(W).exists() else None
   dev = jax.devices()[0]
   md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
         f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}), "
@@ -339,8 +340,8 @@ def write_report(pipe) -> Path:
            f"success rate {100 * evaluation['eval_success_rate']:.1f} %), each classified from "
            f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Binomial standard error of an 'all' "
            f"cell at 75 %: about {evaluate.se_points(n, 0.75):.1f} points.", ""]
-    if (W / "labels_eval").is_dir():
-      md += absent_categories_markdown((m for _, _, m in iter_shards(W / "labels_eval")),
+    if layout.labels_dir(W, balanced=True).is_dir():
+      md += absent_categories_markdown((m for _, _, m in iter_shards(layout.labels_dir(W, balanced=True))),
                                        evaluation["eval_grasps"])
     if seen:
       md += [outcome_markdown(out_t, seen, "Table I: accuracy (%) from seen elevations"), ""]
@@ -381,7 +382,7 @@ def write_report(pipe) -> Path:
   for k, p in figs.items():
     if p is not None:
       md += [f"**{captions[k]}**", "", f"![{k}]({Path(p).name})", ""]
-  path = out / "report.md"
+  path = layout.report_file(W)
   with atomic_open(path, "w") as fh:
     fh.write("\n".join(md) + "\n")
   return path

@@ -15,25 +15,27 @@ import argparse
 import math
 from pathlib import Path
 
+from dggn_jax import layout
 from dggn_jax.io import read_json
 from dggn_jax.sim.settings import BACKENDS
 
 
 def _workdir_scenes(workdir: Path, objects_dir, splits=None):
-  """(scene_id, asset, pose) of the scenes in ``workdir/scenes.json`` (of ``splits``, default all)."""
+  """(scene_id, asset, pose) of the scenes in ``W/scenes.json`` (of ``splits``, default all)."""
   from dggn_jax.objects.sets import ObjectSet
   from dggn_jax.scenes import load_scenes
   if not objects_dir:
     raise ValueError("--workdir needs --objects DIR, the object set its scenes were made from")
   objset = ObjectSet.load(objects_dir)
-  scenes = load_scenes(Path(workdir) / "scenes.json")
+  path = layout.scenes_file(workdir)
+  scenes = load_scenes(path)
   if splits:
     scenes = [s for s in scenes if s.split in splits]
     if not scenes:
-      raise ValueError(f"{workdir}/scenes.json has no scenes of split(s) {', '.join(splits)}")
+      raise ValueError(f"{path} has no scenes of split(s) {', '.join(splits)}")
   missing = sorted({s.object_name for s in scenes} - set(objset.names()))
   if missing:
-    raise ValueError(f"{objects_dir} lacks objects of {workdir}/scenes.json: {missing[:5]}")
+    raise ValueError(f"{objects_dir} lacks objects of {path}: {missing[:5]}")
   return [(s.scene_id, objset.asset(s.object_name), s.pose) for s in scenes]
 
 
@@ -55,10 +57,6 @@ def select_shard(scenes: list, shard: tuple[int, int] | None) -> list:
 
   Shard seeds depend on the scene id only, so any split gives the same labels as one worker."""
   return list(scenes) if shard is None else list(scenes)[shard[0]::shard[1]]
-
-
-def default_out(workdir: Path, balanced: bool) -> Path:
-  return Path(workdir) / ("labels_eval" if balanced else "labels")
 
 
 def _scenes(args):
@@ -118,7 +116,7 @@ def run(args) -> int:
                  batch_size=args.batch_size, backend=args.backend,
                  pos_std=args.pos_std, rot_std=math.radians(args.rot_std_deg),
                  processes=args.processes)
-  out = args.out or (default_out(args.workdir, args.balanced) if args.workdir else None)
+  out = args.out or (layout.labels_dir(args.workdir, args.balanced) if args.workdir else None)
   if out is None:
     raise ValueError("give --out DIR (or --workdir W, which writes to W/labels)")
   gripper = parse_gripper(args.gripper or ())

@@ -21,12 +21,9 @@ import dataclasses
 import json
 from pathlib import Path
 
+from dggn_jax import layout
 from dggn_jax.models import ModelConfig
 from dggn_jax.train.config import TrainConfig
-
-
-def run_dir(workdir: Path, model: str, stage: str) -> Path:
-  return Path(workdir) / "train" / f"{model}-{stage}"
 
 
 def load_params(directory: Path, model_cfg: ModelConfig):
@@ -67,7 +64,7 @@ def configs_for(args, image_size: int):
   (``W/recipe.json``) trains with that recipe's [model] and training section (the networks the
   pipeline's later stages load); otherwise the defaults at the renders' size. Flags override both."""
   from dggn_jax.recipe import TRAIN_SECTIONS, stored_recipe
-  stored = Path(args.workdir) / "recipe.json"
+  stored = layout.recipe_file(args.workdir)
   recipe = stored_recipe(stored) if stored.exists() else None
   if recipe is not None:
     print(f"model and training settings: {stored} ([model], [{TRAIN_SECTIONS[args.model, args.stage]}]), "
@@ -76,7 +73,7 @@ def configs_for(args, image_size: int):
   flags = {k: getattr(args, k) for k in _MODEL_FLAGS if getattr(args, k) is not None}
   if args.stage == "outcome":  # the outcome network draws the hand the grasps were labelled with
     from dggn_jax.data.shards import labelled_gripper
-    flags["gripper"] = labelled_gripper(Path(args.workdir) / "labels")
+    flags["gripper"] = labelled_gripper(layout.labels_dir(args.workdir))
   model = dataclasses.replace(model, use_geometry=args.model == "dggn", **flags)
   if model.image_size != image_size:
     raise ValueError(f"the renders in {args.workdir}/renders are {image_size} px but the model expects "
@@ -101,13 +98,13 @@ def main(args) -> int:
   model_cfg, cfg = configs_for(args, render_size(args.workdir))
   init = None
   if args.stage == "outcome" and args.model == "dggn":
-    shape_dir = run_dir(args.workdir, "dggn", "shape")
+    shape_dir = layout.run_dir(args.workdir, "dggn", "shape")
     if not (shape_dir / "checkpoints" / "config.json").exists():
       raise FileNotFoundError(f"no pre-trained shape network in {shape_dir}; run "
                               f"`dggn train --workdir {args.workdir} --stage shape` first")
     init = load_params(shape_dir, model_cfg)
   data = load_stage_data(args.workdir, grasps=args.stage == "outcome")
-  directory = run_dir(args.workdir, args.model, args.stage)
+  directory = layout.run_dir(args.workdir, args.model, args.stage)
   if args.no_resume and directory.exists():
     import shutil
     print(f"--no-resume: removing the earlier run in {directory}")

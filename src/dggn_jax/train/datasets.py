@@ -13,14 +13,14 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from dggn_jax import geometry
+from dggn_jax import geometry, layout
 from dggn_jax.scenes import load_scenes
 from dggn_jax.train.loop import StageData
 from dggn_jax.train.steps import Grasps, SceneViews
 
 
 def _render_path(workdir: Path, scene_id: str) -> Path:
-  path = workdir / "renders" / f"{scene_id}.npz"
+  path = layout.render_file(workdir, scene_id)
   if not path.exists():
     raise FileNotFoundError(f"scene {scene_id} has no render at {path}; run `dggn render` first")
   return path
@@ -28,7 +28,7 @@ def _render_path(workdir: Path, scene_id: str) -> Path:
 
 def _train_val_scenes(workdir: Path):
   """The workdir's train and val scenes (the test split is left to evaluation), in file order."""
-  return [s for s in load_scenes(workdir / "scenes.json") if s.split in ("train", "val")]
+  return [s for s in load_scenes(layout.scenes_file(workdir)) if s.split in ("train", "val")]
 
 
 def load_renders(workdir: str | Path, scene_ids: list[str]) -> tuple[SceneViews, np.ndarray]:
@@ -61,16 +61,17 @@ def render_size(workdir: str | Path) -> int:
   workdir = Path(workdir)
   scenes = _train_val_scenes(workdir)
   if not scenes:
-    raise ValueError(f"no train or val scenes in {workdir / 'scenes.json'}")
+    raise ValueError(f"no train or val scenes in {layout.scenes_file(workdir)}")
   with np.load(_render_path(workdir, scenes[0].scene_id)) as z:
     return int(z["rgb"].shape[1])  # (V, H, W, 3), square
 
 
-def load_grasps(workdir: str | Path, scene_ids: list[str], label_dir: str = "labels") -> Grasps:
-  """All valid grasps of the given scenes; ``scene`` indexes into ``scene_ids``."""
+def load_grasps(workdir: str | Path, scene_ids: list[str], balanced: bool = False) -> Grasps:
+  """All valid grasps of the given scenes (from ``W/labels``; ``balanced``: ``W/labels_eval``);
+  ``scene`` indexes into ``scene_ids``."""
   scene, action, label = [], [], []
   for i, sid in enumerate(scene_ids):
-    path = Path(workdir) / label_dir / f"shard_{sid}.npz"
+    path = layout.shard_file(workdir, sid, balanced)
     if not path.exists():
       raise FileNotFoundError(f"scene {sid} has no grasp labels at {path}; run `dggn label` first")
     with np.load(path) as z:
@@ -82,7 +83,7 @@ def load_grasps(workdir: str | Path, scene_ids: list[str], label_dir: str = "lab
                 label=jnp.asarray(np.concatenate(label).astype(np.float32)))
 
 
-def load_stage_data(workdir: str | Path, *, grasps: bool = True, label_dir: str = "labels") -> StageData:
+def load_stage_data(workdir: str | Path, *, grasps: bool = True) -> StageData:
   """Train and validation data of a workdir (the test split is left to evaluation)."""
   workdir = Path(workdir)
   scenes = _train_val_scenes(workdir)
@@ -92,7 +93,7 @@ def load_stage_data(workdir: str | Path, *, grasps: bool = True, label_dir: str 
   data = StageData(views=views, view_elevations=elevations, train_scenes=np.nonzero(split == "train")[0],
                    val_scenes=np.nonzero(split == "val")[0])
   if grasps:
-    g = load_grasps(workdir, ids, label_dir)
+    g = load_grasps(workdir, ids)
     in_train = np.isin(np.asarray(g.scene), data.train_scenes)
     pick = lambda m: Grasps(scene=g.scene[m], action=g.action[m], label=g.label[m])
     data.train_grasps, data.val_grasps = pick(in_train), pick(~in_train)
