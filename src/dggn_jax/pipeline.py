@@ -17,7 +17,8 @@ report          ``W/report/report.md`` and its figures
 
 Every stage resumes: renders and label shards that exist are skipped, training continues from its
 last checkpoint, and evaluation / planning are recomputed only when what they read changed.
-``W/stages.json`` keeps each stage's wall time (the report's time table).
+``W/stages.json`` keeps each stage's wall time (the report's time table). ``dggn_jax.layout`` makes
+every one of these paths.
 """
 
 from __future__ import annotations
