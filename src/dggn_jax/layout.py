@@ -33,12 +33,12 @@ XLA_CACHE = "xla_cache"
 RECIPE = "recipe.json"
 STAGES = "stages.json"
 
-ENTRIES = frozenset({OBJECTS, SCENES, RENDERS, LABELS, LABELS_EVAL, TRAIN, RESULTS, REPORT, XLA_CACHE,
-                     RECIPE, STAGES})
 # What a variant of a finished workdir (another model option, another training seed) can copy
 # instead of remaking: its data, its recipe and its compile cache; training runs it shares are named
 # by the caller (e.g. ``run_entry("dggn", "shape")``).
 DATA_ENTRIES = (OBJECTS, RENDERS, LABELS, LABELS_EVAL, SCENES, RECIPE, XLA_CACHE)
+# Everything a run writes at the top level.
+ENTRIES = frozenset({*DATA_ENTRIES, TRAIN, RESULTS, REPORT, STAGES})
 
 
 def objects_dir(workdir) -> Path:

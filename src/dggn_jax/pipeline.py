@@ -261,9 +261,10 @@ class Pipeline:
     return np.stack(out)
 
   def _fingerprint(self, section: str) -> dict:
+    from dggn_jax.data.shards import shard_files
     return {"section": self.recipe.section_hash(section), "model": self.recipe.section_hash("model"),
             "checkpoints": {f"{m}-{s}": self.checkpoint_step(m, s) for m, s in TRAIN_RUNS.values()},
-            "eval_shards": sorted(p.name for p in layout.labels_dir(self.workdir, balanced=True).glob("shard_*.npz"))}
+            "eval_shards": [p.name for p in shard_files(layout.labels_dir(self.workdir, balanced=True))]}
 
   def _cached(self, path: Path, fingerprint: dict):
     if path.exists():

@@ -340,9 +340,9 @@ def write_report(pipe) -> Path:
            f"success rate {100 * evaluation['eval_success_rate']:.1f} %), each classified from "
            f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Binomial standard error of an 'all' "
            f"cell at 75 %: about {evaluate.se_points(n, 0.75):.1f} points.", ""]
-    if layout.labels_dir(W, balanced=True).is_dir():
-      md += absent_categories_markdown((m for _, _, m in iter_shards(layout.labels_dir(W, balanced=True))),
-                                       evaluation["eval_grasps"])
+    eval_labels = layout.labels_dir(W, balanced=True)
+    if eval_labels.is_dir():
+      md += absent_categories_markdown((m for _, _, m in iter_shards(eval_labels)), evaluation["eval_grasps"])
     if seen:
       md += [outcome_markdown(out_t, seen, "Table I: accuracy (%) from seen elevations"), ""]
     if novel:

@@ -47,6 +47,9 @@ META_KEYS = ("schema_version", "scene_id", "object", "scene_pose", "settled_pose
              "gripper", "job", "seed", "shard_seed", "counts", "dropped_seeds")
 
 
+SHARD_GLOB = "shard_*.npz"  # matches every shard_name(...)
+
+
 def shard_name(scene_id: str) -> str:
   """File name of a scene's shard; scene ids must be safe file-name fragments."""
   sid = str(scene_id)

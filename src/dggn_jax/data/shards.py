@@ -9,7 +9,7 @@ from typing import Iterator
 
 import numpy as np
 
-from dggn_jax.data.schema import GRASP_FIELDS, validate
+from dggn_jax.data.schema import GRASP_FIELDS, SHARD_GLOB, validate
 from dggn_jax.io import atomic_write_npz
 
 
@@ -45,9 +45,14 @@ def read_meta(path: str | os.PathLike) -> dict:
   return _load(path, arrays=False)[1]
 
 
+def shard_files(directory: str | os.PathLike) -> list[Path]:
+  """Every ``shard_*.npz`` in ``directory``, in sorted order."""
+  return sorted(Path(directory).glob(SHARD_GLOB))
+
+
 def iter_shards(directory: str | os.PathLike) -> Iterator[tuple[Path, dict, dict]]:
   """(path, arrays, meta) of every ``shard_*.npz`` in ``directory``, in sorted order."""
-  for path in sorted(Path(directory).glob("shard_*.npz")):
+  for path in shard_files(directory):
     arrays, meta = read_shard(path)
     yield path, arrays, meta
 
@@ -66,7 +71,7 @@ def labelled_gripper(directory: str | os.PathLike) -> dict:
   no shards or its shards were labelled with different hands."""
   from dggn_jax.sim.gripper import GripperSpec
   hands: dict[str, list[str]] = {}
-  for path in sorted(Path(directory).glob("shard_*.npz")):
+  for path in shard_files(directory):
     meta = read_meta(path)
     if "gripper" not in meta:
       raise ValueError(f"{path} is not a readable grasp shard: its metadata has no gripper")

@@ -76,7 +76,7 @@ def configs_for(args, image_size: int):
     flags["gripper"] = labelled_gripper(layout.labels_dir(args.workdir))
   model = dataclasses.replace(model, use_geometry=args.model == "dggn", **flags)
   if model.image_size != image_size:
-    raise ValueError(f"the renders in {args.workdir}/renders are {image_size} px but the model expects "
+    raise ValueError(f"the renders in {layout.renders_dir(args.workdir)} are {image_size} px but the model expects "
                      f"{model.image_size} px; give --image-size {image_size} or render at {model.image_size}")
   train = recipe.training(args.model, args.stage) if recipe else TrainConfig(stage=args.stage)
   overrides = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,
