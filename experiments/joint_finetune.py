@@ -42,9 +42,9 @@ def trained_model(workdir: Path, model: str = "dggn"):
   options (``model.pregrasp``, ``model.action_frame``) in their reruns through ``model_setting``,
   so that a rerun changes only what the experiment means to change."""
   from dggn_jax.models import ModelConfig
-  from dggn_jax.train.checkpoint import load_config
-  path = layout.run_dir(workdir, model, "outcome") / "checkpoints"
-  if not (path / "config.json").exists():
+  from dggn_jax.train.checkpoint import has_config, load_config
+  path = layout.checkpoints_dir(layout.run_dir(workdir, model, "outcome"))
+  if not has_config(path):
     raise SystemExit(f"{workdir} has no trained {model} outcome network ({path}); run the pipeline first")
   return ModelConfig.from_dict(load_config(path)["model"])
 

@@ -5,7 +5,7 @@
     W/renders/<scene>.npz         32 views of RGBD + silhouette per scene, and its voxel grid
     W/labels/shard_<scene>.npz    simulated grasps of a train or val scene
     W/labels_eval/...             the test scenes' balanced evaluation sets, in shards of the same form
-    W/train/<model>-<stage>/      one training run: checkpoints (with their configs), metrics.jsonl
+    W/train/<model>-<stage>/      one training run: checkpoints/ (with their config.json), metrics.jsonl
     W/results/                    evaluation.json, planning.json, planning_trajectories.npz
     W/report/                     report.md and its figures
     W/xla_cache/                  the compile cache
@@ -32,6 +32,7 @@ REPORT = "report"
 XLA_CACHE = "xla_cache"
 RECIPE = "recipe.json"
 STAGES = "stages.json"
+CHECKPOINTS = "checkpoints"  # inside a training run's folder
 
 # What a variant of a finished workdir (another model option, another training seed) can copy
 # instead of remaking: its data, its recipe and its compile cache; training runs it shares are named
@@ -73,6 +74,11 @@ def run_entry(model: str, stage: str) -> str:
 
 def run_dir(workdir, model: str, stage: str) -> Path:
   return Path(workdir) / run_entry(model, stage)
+
+
+def checkpoints_dir(run) -> Path:
+  """A training run's checkpoints (and their config.json), given the run's folder."""
+  return Path(run) / CHECKPOINTS
 
 
 def results_dir(workdir) -> Path:

@@ -181,15 +181,16 @@ class Pipeline:
 
   def params(self, model: str, stage: str):
     from dggn_jax.train.cli import load_params
+    from dggn_jax.train.checkpoint import has_config
     d = self.run_dir(model, stage)
-    if not (d / "checkpoints" / "config.json").exists():
+    if not has_config(layout.checkpoints_dir(d)):
       raise FileNotFoundError(f"no trained {model} {stage} network in {d}; run the train_ stages first")
     return load_params(d, self.model_config(model))
 
   def checkpoint_step(self, model: str, stage: str) -> int | None:
-    from dggn_jax.train.checkpoint import Checkpointer, load_config
-    d = self.run_dir(model, stage) / "checkpoints"
-    if not (d / "config.json").exists():
+    from dggn_jax.train.checkpoint import Checkpointer, has_config, load_config
+    d = layout.checkpoints_dir(self.run_dir(model, stage))
+    if not has_config(d):
       return None
     ckpt = Checkpointer(d, load_config(d))
     step = ckpt.latest_step()

@@ -15,6 +15,8 @@ import orbax.checkpoint as ocp
 
 from dggn_jax.io import atomic_write_json, read_json
 
+CONFIG = "config.json"
+
 
 def config_diff(a: dict, b: dict) -> list[str]:
   """One line "key: a (checkpoint) vs b (now)" per key whose values differ between two config dicts
@@ -31,7 +33,7 @@ class Checkpointer:
   def __init__(self, directory: str | Path, config: dict, max_to_keep: int = 2):
     self.directory = Path(directory).absolute()
     self.config = json.loads(json.dumps(config))  # normalise tuples to lists, as stored
-    cfg_path = self.directory / "config.json"
+    cfg_path = config_file(self.directory)
     if cfg_path.exists():
       stored = read_json(cfg_path)
       if stored != self.config:
@@ -57,8 +59,8 @@ class Checkpointer:
     return self.manager.latest_step()
 
   def save(self, step: int, state) -> None:
-    if not (self.directory / "config.json").exists():
-      atomic_write_json(self.directory / "config.json", self.config)
+    if not has_config(self.directory):
+      atomic_write_json(config_file(self.directory), self.config)
     self.manager.save(int(step), args=ocp.args.StandardSave(state), force=True)
     self.manager.wait_until_finished()
 
@@ -79,6 +81,16 @@ class Checkpointer:
     self.manager.close()
 
 
+def config_file(directory: str | Path) -> Path:
+  """Where the configs of the checkpoints in ``directory`` are stored (written with the first save)."""
+  return Path(directory) / CONFIG
+
+
+def has_config(directory: str | Path) -> bool:
+  """Whether ``directory`` holds a saved run (its config is written before its first step)."""
+  return config_file(directory).exists()
+
+
 def load_config(directory: str | Path) -> dict:
   """The configs stored beside the checkpoints in ``directory``."""
-  return read_json(Path(directory) / "config.json")
+  return read_json(config_file(directory))

@@ -32,7 +32,7 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   from dggn_jax.train import steps
   from dggn_jax.train.checkpoint import Checkpointer, config_diff, load_config
   from dggn_jax.train.loop import trainable_part
-  stored = load_config(directory / "checkpoints")
+  stored = load_config(layout.checkpoints_dir(directory))
   trained = ModelConfig.from_dict(stored["model"])
   # A shape network is used by both models and by either action frame; an outcome network only
   # by the config it was trained with (whichever model: use_geometry is the caller's).
@@ -50,7 +50,7 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   _, params = build(trained, abstract=True)  # the restore's target: shapes, no initialisation
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
   tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
-  ckpt = Checkpointer(directory / "checkpoints", stored)
+  ckpt = Checkpointer(layout.checkpoints_dir(directory), stored)
   state = ckpt.restore(steps.abstract_state(params, tx))
   ckpt.close()
   return state.params
@@ -91,6 +91,7 @@ def configs_for(args, image_size: int):
 
 def main(args) -> int:
   from dggn_jax.train.datasets import load_stage_data, render_size
+  from dggn_jax.train.checkpoint import has_config
   from dggn_jax.train.loop import train_stage
   if args.stage == "shape" and args.model != "dggn":
     raise ValueError("only DGGN has a shape network: use --model dggn with --stage shape")
@@ -99,7 +100,7 @@ def main(args) -> int:
   init = None
   if args.stage == "outcome" and args.model == "dggn":
     shape_dir = layout.run_dir(args.workdir, "dggn", "shape")
-    if not (shape_dir / "checkpoints" / "config.json").exists():
+    if not has_config(layout.checkpoints_dir(shape_dir)):
       raise FileNotFoundError(f"no pre-trained shape network in {shape_dir}; run "
                               f"`dggn train --workdir {args.workdir} --stage shape` first")
     init = load_params(shape_dir, model_cfg)

@@ -1,6 +1,6 @@
 """``train_stage(model_cfg, train_cfg, data, workdir)``: one training stage, resumable by default.
 
-Writes under ``workdir``: ``checkpoints/`` (orbax, with config.json), ``metrics.jsonl`` (one JSON
+Writes under ``workdir`` (a run folder, ``layout.run_dir``): ``checkpoints/`` (orbax, with config.json), ``metrics.jsonl`` (one JSON
 object per logged step and per validation pass). A run killed at any point resumes from its last
 checkpoint and, with the same seed, reaches the same final state as an uninterrupted run: every
 step's randomness is ``fold_in(seed key, step)``, the data never change, and the state is saved
@@ -21,6 +21,7 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 from tqdm.auto import tqdm
 
+from dggn_jax import layout
 from dggn_jax.models import ModelConfig, build
 from dggn_jax.train import steps
 from dggn_jax.train.checkpoint import Checkpointer
@@ -116,7 +117,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   # A shape-stage checkpoint is keyed without use_geometry and the outcome network's input options
   # (they change no parameter): a camera-frame or gripper-drawn run uses the same shape network.
   keyed = model_cfg.shape_part() if cfg.stage == "shape" else model_cfg
-  ckpt = Checkpointer(workdir / "checkpoints", {"model": keyed.to_dict(), "train": _identity(cfg)})
+  ckpt = Checkpointer(layout.checkpoints_dir(workdir), {"model": keyed.to_dict(), "train": _identity(cfg)})
   resuming = resume and ckpt.latest_step() is not None
   # a resumed run restores every parameter: it needs their shapes, not an initialisation
   graphdef, params = build(model_cfg, cfg.seed, abstract=resuming)
