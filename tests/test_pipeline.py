@@ -12,6 +12,7 @@ from dggn_jax import pipeline
 from dggn_jax.cli import main as dggn
 from dggn_jax.models import ModelConfig
 from dggn_jax.recipe import apply_override, builtin_recipes, changes_from_source, load_recipe, recipe_from_dict
+from dggn_jax.train import cli as train_cli
 from dggn_jax.train.cli import configs_for
 from dggn_jax.train.datasets import render_size
 from dggn_jax.train.config import TrainConfig
@@ -239,6 +240,16 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   assert train == TrainConfig(stage="outcome", freeze_shape=False)
   with pytest.raises(ValueError, match="renders in .* are 32 px but the model expects 64 px; give --image-size 32"):
     configs_for(_train_args("--workdir", str(bare), "--stage", "shape", "--image-size", "64"), 32)
+  # DGGN's outcome stage without a shape run is refused before any data load, with the step to take.
+  assert pipe.checkpoint_step("dggn", "shape") == 6 and pipe.checkpoint_step("dggn", "outcome") == 6
+  untrained = tmp_path / "untrained"  # the data, no train/
+  untrained.mkdir()
+  for part in ("scenes.json", "renders", "labels", "recipe.json"):
+    (untrained / part).symlink_to(work / part)
+  with pytest.raises(FileNotFoundError, match="no pre-trained shape network in .*untrained/train/dggn-shape; "
+                                              "run `dggn train --workdir .* --stage shape` first"):
+    train_cli.main(_train_args("--workdir", str(untrained), "--stage", "outcome", "--model", "dggn"))
+  assert not (untrained / "train").exists()
   plan = json.loads((work / "results" / "planning.json").read_text())
   assert set(plan["tables"]) == {"random_directions", "cem"}
   assert plan["tables"]["cem"]["dggn"]["searches"] == plan["searches"] > 0
@@ -317,6 +328,15 @@ def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):
   with pytest.raises(ValueError, match="nothing to report in .*no stage has finished"):
     pipe.run(["report"])
   assert not (tmp_path / "w" / "report").exists()
+
+
+def test_networks_of_a_workdir_where_nothing_was_trained_are_absent_not_guessed(tmp_path):
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False)
+  assert pipe.checkpoint_step("dggn", "shape") is None and pipe.checkpoint_step("baseline", "outcome") is None
+  with pytest.raises(FileNotFoundError, match="no trained dggn outcome network in .*train/dggn-outcome; "
+                                              "run the train_ stages first"):
+    pipe.params("dggn", "outcome")
+  assert not (tmp_path / "w" / "train").exists()
 
 
 def test_an_object_set_without_a_split_is_refused_before_rendering(tmp_path):
