@@ -180,8 +180,8 @@ class Pipeline:
     return layout.run_dir(self.workdir, model, stage)
 
   def params(self, model: str, stage: str):
-    from dggn_jax.train.cli import load_params
     from dggn_jax.train.checkpoint import has_config
+    from dggn_jax.train.cli import load_params
     d = self.run_dir(model, stage)
     if not has_config(layout.checkpoints_dir(d)):
       raise FileNotFoundError(f"no trained {model} {stage} network in {d}; run the train_ stages first")

@@ -90,8 +90,8 @@ def configs_for(args, image_size: int):
 
 
 def main(args) -> int:
-  from dggn_jax.train.datasets import load_stage_data, render_size
   from dggn_jax.train.checkpoint import has_config
+  from dggn_jax.train.datasets import load_stage_data, render_size
   from dggn_jax.train.loop import train_stage
   if args.stage == "shape" and args.model != "dggn":
     raise ValueError("only DGGN has a shape network: use --model dggn with --stage shape")

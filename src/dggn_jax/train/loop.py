@@ -1,10 +1,10 @@
 """``train_stage(model_cfg, train_cfg, data, workdir)``: one training stage, resumable by default.
 
-Writes under ``workdir`` (a run folder, ``layout.run_dir``): ``checkpoints/`` (orbax, with config.json), ``metrics.jsonl`` (one JSON
-object per logged step and per validation pass). A run killed at any point resumes from its last
-checkpoint and, with the same seed, reaches the same final state as an uninterrupted run: every
-step's randomness is ``fold_in(seed key, step)``, the data never change, and the state is saved
-whole (parameters, optimiser moments, step).
+Writes under ``workdir`` (a run folder, ``layout.run_dir``): ``checkpoints/`` (orbax, with
+config.json), ``metrics.jsonl`` (one JSON object per logged step and per validation pass). A run
+killed at any point resumes from its last checkpoint and, with the same seed, reaches the same final
+state as an uninterrupted run: every step's randomness is ``fold_in(seed key, step)``, the data
+never change, and the state is saved whole (parameters, optimiser moments, step).
 """
 
 from __future__ import annotations
