@@ -1,24 +1,29 @@
-"""Do more training grasps, or more training steps, raise the outcome networks' accuracy?
+"""Do more training grasps, steps or objects raise the outcome networks' accuracy?
 
 The quickstart trains both outcome networks for a few hundred steps on a few thousand labelled
 grasps, and scores 53-59 % on its balanced test sets (the paper: 70-77 %). Its labels are smooth
 enough to allow much more (``experiments/label_smoothness.py``). Which is short, data or training?
-This takes a finished workdir (any recipe) and makes three more beside it, each with the same
-objects, renders, balanced test sets and pre-trained shape network (copied), and trains DGGN's
-outcome stage and the baseline CNN again (same rate, batch and seed):
+This takes a finished workdir (any recipe) and makes four more beside it, the first three with the
+same objects, renders, balanced test sets and pre-trained shape network (copied); each trains
+DGGN's outcome stage and the baseline CNN again (same rate, batch and seed):
 
 * ``<name>_steps``: the same training grasps, ``--steps`` outcome steps for both networks;
 * ``<name>_data``: ``--factor`` times the training grasps (``label.job.per_seed`` x factor: the
   same scenes and seed grasps, each perturbed factor times as often; labelled here), the
   recipe's steps;
-* ``<name>_data_steps``: both (its labels are copied from ``<name>_data``).
+* ``<name>_data_steps``: both (its labels are copied from ``<name>_data``);
+* ``<name>_objects``: ``--object-factor`` times the objects per category (generated into
+  ``<name>_objects_set`` beside the workdirs with the base set's seed, so the base's objects are
+  among them), the base's test and validation objects kept as they are and every other object in
+  training; rendered, labelled and its shape network trained anew (the test scenes and their
+  balanced grasps come out the same, since both depend on the object and scene ids alone).
 
     python experiments/more_data.py --workdir runs/quickstart [--recipe quickstart] [--factor 10]
-        [--steps 1000] [--out experiments/results/more_data_quickstart.json]
+        [--steps 1000] [--object-factor 2] [--out experiments/results/more_data_quickstart.json]
 
 Run it again to resume. Reported: per workdir the training grasps and their success rate, the
 outcome steps, and both networks' accuracy per elevation (all categories), with the binomial
-standard error of one cell. About 45 minutes for the quickstart on a 2-core CPU.
+standard error of one cell. About 55 minutes for the quickstart on a 2-core CPU.
 """
 
 from __future__ import annotations
@@ -44,6 +49,37 @@ _STAGES = ["label", "train_dggn", "train_baseline", "evaluate"]
 def _arguments(ap) -> None:
   ap.add_argument("--factor", type=int, default=10, help="training grasps per seed, times the recipe's")
   ap.add_argument("--steps", type=int, default=1000, help="outcome steps of the *_steps variants")
+  ap.add_argument("--object-factor", type=int, default=2, help="objects per category, times the base set's")
+
+
+def wider_set(base: Path, factor: int, out: Path) -> Path:
+  """``factor`` x the objects per category of ``base``'s generated set, at ``out``: the base's test
+  and validation objects (the same objects: same seed, same names, checked by hash) keep their
+  split, every other object is a training object. Returns ``out`` (an existing one is reused)."""
+  from dggn_jax.io import atomic_write_json, read_json
+  from dggn_jax.objects.sets import MANIFEST, SPLITS, ObjectSet, generate_set
+  old = ObjectSet.load(base / layout.OBJECTS)
+  if old.manifest.get("seed") is None:
+    raise SystemExit(f"{base}'s objects are not a generated set (imported meshes); --object-factor needs one")
+  if (out / MANIFEST).exists():
+    return out
+  tmp = out.with_name(out.name + ".tmp")
+  counts = {c: n * factor for c, n in old.manifest["per_category"].items()}
+  generate_set(tmp, counts, old.manifest["seed"], name=f"{old.name}x{factor}", overwrite=True)
+  manifest = read_json(tmp / MANIFEST)
+  kept = {e.name: e for e in old.entries if e.split != "train"}
+  for o in manifest["objects"]:
+    if o["name"] in kept and o["sha256"] != kept[o["name"]].sha256:
+      raise SystemExit(f"{o['name']} differs from {base}'s object of that name; the generator changed")
+    o["split"] = kept[o["name"]].split if o["name"] in kept else "train"
+  by_cat = {}
+  for o in manifest["objects"]:
+    by_cat.setdefault(o["category"], {s: 0 for s in SPLITS})[o["split"]] += 1
+  manifest["counts"] = {"total": len(manifest["objects"]),
+                        **{s: sum(c[s] for c in by_cat.values()) for s in SPLITS}, "by_category": by_cat}
+  atomic_write_json(tmp / MANIFEST, manifest)
+  tmp.rename(out)
+  return out
 
 
 def training_grasps(workdir: Path) -> dict:
@@ -52,10 +88,20 @@ def training_grasps(workdir: Path) -> dict:
   return {"grasps": info["grasps"], "success_rate": info["success_rate"]}
 
 
+def object_counts(workdir: Path) -> dict:
+  """Objects per split of the set a workdir was run on (its recipe's [objects])."""
+  from dggn_jax.objects.sets import ObjectSet
+  section = json.loads(layout.recipe_file(workdir).read_text())["objects"]
+  root = Path(section["path"]) if section.get("path") else workdir / layout.OBJECTS
+  counts = ObjectSet.load(root).manifest["counts"]
+  return {k: counts[k] for k in ("train", "val", "test")}
+
+
 def main(argv=None) -> int:
   args, base = finished_workdir(argv, __doc__, _arguments)
-  if args.factor < 2 or args.steps < 1:
-    raise SystemExit(f"--factor must be >= 2 and --steps >= 1, got {args.factor} and {args.steps}")
+  if args.factor < 2 or args.steps < 1 or args.object_factor < 1:
+    raise SystemExit(f"--factor must be >= 2, --steps and --object-factor >= 1, got {args.factor}, "
+                     f"{args.steps} and {args.object_factor}")
   recipe = json.loads(layout.recipe_file(base).read_text())
   job, steps = recipe["label"]["job"], recipe["outcome"]["steps"]
   if recipe["baseline"]["steps"] != steps:
@@ -75,12 +121,18 @@ def main(argv=None) -> int:
       copy_parts(variants[labels_from], dest, (layout.LABELS,))
     rerun(args.recipe, dest, _STAGES, *pinned, *sets)
     variants[suffix] = dest
+  if args.object_factor > 1:
+    objects = wider_set(base, args.object_factor, base.with_name(f"{base.name}_objects_set"))
+    dest = base.with_name(f"{base.name}_objects")
+    rerun(args.recipe, dest, ["objects", "render", "label", "eval_label", "train_shape", *_STAGES[1:]],
+          *pinned, f'objects.path="{objects.resolve()}"')
+    variants["objects"] = dest
   n = eval_grasps(base)
   result = {
       "experiment": "more training grasps and/or more outcome steps, same test sets and shape network",
-      "recipe": args.recipe, "factor": args.factor, "eval_grasps": n,
+      "recipe": args.recipe, "factor": args.factor, "object_factor": args.object_factor, "eval_grasps": n,
       "se_points_at_60pct": se_points(n, 0.6),
-      "variants": {name: {"workdir": str(w), "training": training_grasps(w),
+      "variants": {name: {"workdir": str(w), "training": training_grasps(w), "objects": object_counts(w),
                           "outcome_steps": args.steps if name.endswith("steps") else steps,
                           "accuracy": {m: accuracy(w, m) for m in ("dggn", "baseline")}}
                    for name, w in variants.items()},
