@@ -9,8 +9,9 @@ of that resolution can predict it, and the paper-form tables have a ceiling belo
 measures it: per object, perturbations of antipodal seeds are labelled, drawn as the recipes'
 balanced evaluation sets draw them (2 cm / 10 deg) and, apart, as the appendix's training grasps
 (5 cm / 20 deg) (``DRAWS``); from each draw up to ``--keep`` successes and as many failures are
-picked (a balanced sample, like the evaluation sets); each picked grasp is re-run ``--copies`` times moved by a small Gaussian
-(position std per axis, Euler-angle std per axis) at each of ``SCALES``.
+picked (a balanced sample, like the evaluation sets); each picked grasp is re-run ``--copies``
+times moved by a small Gaussian (position std per axis, Euler-angle std per axis) at each of
+``SCALES``.
 
 Per category and scale it reports how often a moved copy keeps the original label, for successes
 and failures apart (failures whose start is in collision apart too: a hand inside the object is

@@ -57,7 +57,7 @@ def wider_set(base: Path, factor: int, out: Path) -> Path:
   and validation objects (the same objects: same seed, same names, checked by hash) keep their
   split, every other object is a training object. Returns ``out`` (an existing one is reused)."""
   from dggn_jax.io import atomic_write_json, read_json
-  from dggn_jax.objects.sets import MANIFEST, SPLITS, ObjectSet, generate_set
+  from dggn_jax.objects.sets import MANIFEST, ObjectSet, _counts, generate_set
   old = ObjectSet.load(base / layout.OBJECTS)
   if old.manifest.get("seed") is None:
     raise SystemExit(f"{base}'s objects are not a generated set (imported meshes); --object-factor needs one")
@@ -72,11 +72,7 @@ def wider_set(base: Path, factor: int, out: Path) -> Path:
     if o["name"] in kept and o["sha256"] != kept[o["name"]].sha256:
       raise SystemExit(f"{o['name']} differs from {base}'s object of that name; the generator changed")
     o["split"] = kept[o["name"]].split if o["name"] in kept else "train"
-  by_cat = {}
-  for o in manifest["objects"]:
-    by_cat.setdefault(o["category"], {s: 0 for s in SPLITS})[o["split"]] += 1
-  manifest["counts"] = {"total": len(manifest["objects"]),
-                        **{s: sum(c[s] for c in by_cat.values()) for s in SPLITS}, "by_category": by_cat}
+  manifest["counts"] = _counts(ObjectSet(tmp, manifest).entries)  # the manifest's own counting
   atomic_write_json(tmp / MANIFEST, manifest)
   tmp.rename(out)
   return out
@@ -92,7 +88,7 @@ def object_counts(workdir: Path) -> dict:
   """Objects per split of the set a workdir was run on (its recipe's [objects])."""
   from dggn_jax.objects.sets import ObjectSet
   section = json.loads(layout.recipe_file(workdir).read_text())["objects"]
-  root = Path(section["path"]) if section.get("path") else workdir / layout.OBJECTS
+  root = Path(section["path"]) if section.get("path") else layout.objects_dir(workdir)
   counts = ObjectSet.load(root).manifest["counts"]
   return {k: counts[k] for k in ("train", "val", "test")}
 
@@ -129,7 +125,7 @@ def main(argv=None) -> int:
     variants["objects"] = dest
   n = eval_grasps(base)
   result = {
-      "experiment": "more training grasps and/or more outcome steps, same test sets and shape network",
+      "experiment": "more training grasps, outcome steps or objects, same test sets",
       "recipe": args.recipe, "factor": args.factor, "object_factor": args.object_factor, "eval_grasps": n,
       "se_points_at_60pct": se_points(n, 0.6),
       "variants": {name: {"workdir": str(w), "training": training_grasps(w), "objects": object_counts(w),
