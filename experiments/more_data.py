@@ -1,9 +1,9 @@
-"""Do more training grasps, steps or objects raise the outcome networks' accuracy?
+"""Do more training grasps, steps, objects or pixels raise the outcome networks' accuracy?
 
 The quickstart trains both outcome networks for a few hundred steps on a few thousand labelled
 grasps, and scores 53-59 % on its balanced test sets (the paper: 70-77 %). Its labels are smooth
 enough to allow much more (``experiments/label_smoothness.py``). Which is short, data or training?
-This takes a finished workdir (any recipe) and makes four more beside it, the first three with the
+This takes a finished workdir (any recipe) and makes five more beside it, the first three with the
 same objects, renders, balanced test sets and pre-trained shape network (copied); each trains
 DGGN's outcome stage and the baseline CNN again (same rate, batch and seed):
 
@@ -16,14 +16,19 @@ DGGN's outcome stage and the baseline CNN again (same rate, batch and seed):
   ``<name>_objects_set`` beside the workdirs with the base set's seed, so the base's objects are
   among them), the base's test and validation objects kept as they are and every other object in
   training; rendered, labelled and its shape network trained anew (the test scenes and their
-  balanced grasps come out the same, since both depend on the object and scene ids alone).
+  balanced grasps come out the same, since both depend on the object and scene ids alone);
+* ``<name>_images``: ``--image-factor`` times the image side (``render.image_size`` and
+  ``model.image_size``; the networks' widths unchanged): the base's objects, scenes and both label
+  sets (copied: labels do not depend on the images), rendered again and the shape network trained
+  anew at that size.
 
     python experiments/more_data.py --workdir runs/quickstart [--recipe quickstart] [--factor 10]
-        [--steps 1000] [--object-factor 2] [--out experiments/results/more_data_quickstart.json]
+        [--steps 1000] [--object-factor 2] [--image-factor 2] [--out experiments/results/more_data_quickstart.json]
 
 Run it again to resume. Reported: per workdir the training grasps and their success rate, the
 outcome steps, and both networks' accuracy per elevation (all categories), with the binomial
-standard error of one cell. About 55 minutes for the quickstart on a 2-core CPU.
+standard error of one cell. About 55 minutes for the quickstart on a 2-core CPU, and 19 more for
+the images variant. A factor of 1 skips the objects or images variant.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ def _arguments(ap) -> None:
   ap.add_argument("--factor", type=int, default=10, help="training grasps per seed, times the recipe's")
   ap.add_argument("--steps", type=int, default=1000, help="outcome steps of the *_steps variants")
   ap.add_argument("--object-factor", type=int, default=2, help="objects per category, times the base set's")
+  ap.add_argument("--image-factor", type=int, default=2, help="image side, times the recipe's")
 
 
 def wider_set(base: Path, factor: int, out: Path) -> Path:
@@ -93,11 +99,16 @@ def object_counts(workdir: Path) -> dict:
   return {k: counts[k] for k in ("train", "val", "test")}
 
 
+def image_size(workdir: Path) -> int:
+  """The side of a workdir's renders (its recipe's [render] image_size)."""
+  return json.loads(layout.recipe_file(workdir).read_text())["render"]["image_size"]
+
+
 def main(argv=None) -> int:
   args, base = finished_workdir(argv, __doc__, _arguments)
-  if args.factor < 2 or args.steps < 1 or args.object_factor < 1:
-    raise SystemExit(f"--factor must be >= 2, --steps and --object-factor >= 1, got {args.factor}, "
-                     f"{args.steps} and {args.object_factor}")
+  if args.factor < 2 or min(args.steps, args.object_factor, args.image_factor) < 1:
+    raise SystemExit(f"--factor must be >= 2, --steps, --object-factor and --image-factor >= 1, got "
+                     f"{args.factor}, {args.steps}, {args.object_factor} and {args.image_factor}")
   recipe = json.loads(layout.recipe_file(base).read_text())
   job, steps = recipe["label"]["job"], recipe["outcome"]["steps"]
   if recipe["baseline"]["steps"] != steps:
@@ -123,12 +134,21 @@ def main(argv=None) -> int:
     rerun(args.recipe, dest, ["objects", "render", "label", "eval_label", "train_shape", *_STAGES[1:]],
           *pinned, f'objects.path="{objects.resolve()}"')
     variants["objects"] = dest
+  if args.image_factor > 1:
+    side = recipe["render"]["image_size"] * args.image_factor
+    dest = base.with_name(f"{base.name}_images")
+    copy_parts(base, dest, (layout.OBJECTS, layout.SCENES, layout.LABELS, layout.LABELS_EVAL))
+    rerun(args.recipe, dest, ["render", "label", "eval_label", "train_shape", *_STAGES[1:]], *pinned,
+          f"render.image_size={side}", f"model.image_size={side}")
+    variants["images"] = dest
   n = eval_grasps(base)
   result = {
-      "experiment": "more training grasps, outcome steps or objects, same test sets",
-      "recipe": args.recipe, "factor": args.factor, "object_factor": args.object_factor, "eval_grasps": n,
+      "experiment": "more training grasps, outcome steps, objects or pixels, same test sets",
+      "recipe": args.recipe, "factor": args.factor, "object_factor": args.object_factor,
+      "image_factor": args.image_factor, "eval_grasps": n,
       "se_points_at_60pct": se_points(n, 0.6),
       "variants": {name: {"workdir": str(w), "training": training_grasps(w), "objects": object_counts(w),
+                          "image_size": image_size(w),
                           "outcome_steps": args.steps if name.endswith("steps") else steps,
                           "accuracy": {m: accuracy(w, m) for m in ("dggn", "baseline")}}
                    for name, w in variants.items()},
