@@ -1,9 +1,9 @@
-"""Do more training grasps, steps, objects or pixels raise the outcome networks' accuracy?
+"""Do more training grasps, steps, objects, pixels or channels raise the outcome networks' accuracy?
 
 The quickstart trains both outcome networks for a few hundred steps on a few thousand labelled
 grasps, and scores 53-59 % on its balanced test sets (the paper: 70-77 %). Its labels are smooth
 enough to allow much more (``experiments/label_smoothness.py``). Which is short, data or training?
-This takes a finished workdir (any recipe) and makes five more beside it, the first three with the
+This takes a finished workdir (any recipe) and makes six more beside it, the first three with the
 same objects, renders, balanced test sets and pre-trained shape network (copied); each trains
 DGGN's outcome stage and the baseline CNN again (same rate, batch and seed):
 
@@ -20,15 +20,20 @@ DGGN's outcome stage and the baseline CNN again (same rate, batch and seed):
 * ``<name>_images``: ``--image-factor`` times the image side (``render.image_size`` and
   ``model.image_size``; the networks' widths unchanged): the base's objects, scenes and both label
   sets (copied: labels do not depend on the images), rendered again and the shape network trained
-  anew at that size.
+  anew at that size;
+* ``<name>_widths``: ``--width-factor`` times every width of ``[model]`` (the convolutions'
+  channels, the identity, state, local and hidden units): the base's objects, renders and labels
+  (copied), all three networks trained anew.
 
     python experiments/more_data.py --workdir runs/quickstart [--recipe quickstart] [--factor 10]
-        [--steps 1000] [--object-factor 2] [--image-factor 2] [--out experiments/results/more_data_quickstart.json]
+        [--steps 1000] [--object-factor 2] [--image-factor 2] [--width-factor 2]
+        [--out experiments/results/more_data_quickstart.json]
 
 Run it again to resume. Reported: per workdir the training grasps and their success rate, the
 outcome steps, and both networks' accuracy per elevation (all categories), with the binomial
-standard error of one cell. About 55 minutes for the quickstart on a 2-core CPU, and 19 more for
-the images variant. A factor of 1 skips the objects or images variant.
+standard error of one cell. About 55 minutes for the quickstart on a 2-core CPU, 19 more for the
+images variant and 13 for the widths variant. A factor of 1 skips the objects, images or widths
+variant.
 """
 
 from __future__ import annotations
@@ -47,6 +52,9 @@ from joint_finetune import (accuracy, copy_parts, eval_grasps, finished_workdir,
 # outcome networks (and recipe.json: each variant's first run writes its own, with its [label]).
 _SHARED = (layout.OBJECTS, layout.RENDERS, layout.LABELS_EVAL, layout.SCENES, layout.XLA_CACHE,
            layout.run_entry("dggn", "shape"))
+# The [model] fields --width-factor scales: channel lists and unit counts.
+_WIDTHS = ("shape_widths", "decoder_widths", "state_widths", "local_widths", "identity_dim", "state_dim",
+           "local_dim", "hidden_dim")
 # "label" runs in every variant: on copied shards it only checks them (and counts them in stages.json)
 _STAGES = ["label", "train_dggn", "train_baseline", "evaluate"]
 
@@ -56,6 +64,7 @@ def _arguments(ap) -> None:
   ap.add_argument("--steps", type=int, default=1000, help="outcome steps of the *_steps variants")
   ap.add_argument("--object-factor", type=int, default=2, help="objects per category, times the base set's")
   ap.add_argument("--image-factor", type=int, default=2, help="image side, times the recipe's")
+  ap.add_argument("--width-factor", type=int, default=2, help="network widths, times the recipe's")
 
 
 def wider_set(base: Path, factor: int, out: Path) -> Path:
@@ -104,11 +113,29 @@ def image_size(workdir: Path) -> int:
   return json.loads(layout.recipe_file(workdir).read_text())["render"]["image_size"]
 
 
+def parameter_counts(workdir: Path) -> dict:
+  """Parameters of each trained outcome model in a workdir (DGGN's with its shape network)."""
+  import jax
+  import numpy as np
+  from dggn_jax.models import build
+  counts = {}
+  for model in ("dggn", "baseline"):
+    _, params = build(trained_model(workdir, model), abstract=True)
+    counts[model] = int(sum(np.prod(leaf.shape) for leaf in jax.tree.leaves(params)))
+  return counts
+
+
+def scaled(width, factor: int):
+  """A [model] width (an int or a list of channels) times ``factor``."""
+  return [c * factor for c in width] if isinstance(width, list) else width * factor
+
+
 def main(argv=None) -> int:
   args, base = finished_workdir(argv, __doc__, _arguments)
-  if args.factor < 2 or min(args.steps, args.object_factor, args.image_factor) < 1:
-    raise SystemExit(f"--factor must be >= 2, --steps, --object-factor and --image-factor >= 1, got "
-                     f"{args.factor}, {args.steps}, {args.object_factor} and {args.image_factor}")
+  factors = (args.steps, args.object_factor, args.image_factor, args.width_factor)
+  if args.factor < 2 or min(factors) < 1:
+    raise SystemExit(f"--factor must be >= 2; --steps, --object-factor, --image-factor and --width-factor "
+                     f">= 1; got {args.factor} and {', '.join(map(str, factors))}")
   recipe = json.loads(layout.recipe_file(base).read_text())
   job, steps = recipe["label"]["job"], recipe["outcome"]["steps"]
   if recipe["baseline"]["steps"] != steps:
@@ -141,14 +168,20 @@ def main(argv=None) -> int:
     rerun(args.recipe, dest, ["render", "label", "eval_label", "train_shape", *_STAGES[1:]], *pinned,
           f"render.image_size={side}", f"model.image_size={side}")
     variants["images"] = dest
+  if args.width_factor > 1:
+    dest = base.with_name(f"{base.name}_widths")
+    copy_parts(base, dest, (layout.OBJECTS, layout.SCENES, layout.RENDERS, layout.LABELS, layout.LABELS_EVAL))
+    wider = (f"model.{k}={json.dumps(scaled(recipe['model'][k], args.width_factor))}" for k in _WIDTHS)
+    rerun(args.recipe, dest, ["label", "train_shape", *_STAGES[1:]], *pinned, *wider)
+    variants["widths"] = dest
   n = eval_grasps(base)
   result = {
-      "experiment": "more training grasps, outcome steps, objects or pixels, same test sets",
+      "experiment": "more training grasps, outcome steps, objects, pixels or channels, same test sets",
       "recipe": args.recipe, "factor": args.factor, "object_factor": args.object_factor,
-      "image_factor": args.image_factor, "eval_grasps": n,
+      "image_factor": args.image_factor, "width_factor": args.width_factor, "eval_grasps": n,
       "se_points_at_60pct": se_points(n, 0.6),
       "variants": {name: {"workdir": str(w), "training": training_grasps(w), "objects": object_counts(w),
-                          "image_size": image_size(w),
+                          "image_size": image_size(w), "parameters": parameter_counts(w),
                           "outcome_steps": args.steps if name.endswith("steps") else steps,
                           "accuracy": {m: accuracy(w, m) for m in ("dggn", "baseline")}}
                    for name, w in variants.items()},
