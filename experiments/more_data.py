@@ -45,6 +45,7 @@ from pathlib import Path
 
 from dggn_jax import layout
 from dggn_jax.evaluate import se_points
+from dggn_jax.io import read_json
 from joint_finetune import (accuracy, copy_parts, eval_grasps, finished_workdir, model_setting, rerun,
                             trained_model, write_result)
 
@@ -71,7 +72,7 @@ def wider_set(base: Path, factor: int, out: Path) -> Path:
   """``factor`` x the objects per category of ``base``'s generated set, at ``out``: the base's test
   and validation objects (the same objects: same seed, same names, checked by hash) keep their
   split, every other object is a training object. Returns ``out`` (an existing one is reused)."""
-  from dggn_jax.io import atomic_write_json, read_json
+  from dggn_jax.io import atomic_write_json
   from dggn_jax.objects.sets import MANIFEST, ObjectSet, _counts, generate_set
   old = ObjectSet.load(base / layout.OBJECTS)
   if old.manifest.get("seed") is None:
@@ -95,14 +96,14 @@ def wider_set(base: Path, factor: int, out: Path) -> Path:
 
 def training_grasps(workdir: Path) -> dict:
   """The label stage's counts of a finished workdir: grasps and their success rate."""
-  info = json.loads(layout.stages_file(workdir).read_text())["label"]
+  info = read_json(layout.stages_file(workdir))["label"]
   return {"grasps": info["grasps"], "success_rate": info["success_rate"]}
 
 
 def object_counts(workdir: Path) -> dict:
   """Objects per split of the set a workdir was run on (its recipe's [objects])."""
   from dggn_jax.objects.sets import ObjectSet
-  section = json.loads(layout.recipe_file(workdir).read_text())["objects"]
+  section = read_json(layout.recipe_file(workdir))["objects"]
   root = Path(section["path"]) if section.get("path") else layout.objects_dir(workdir)
   counts = ObjectSet.load(root).manifest["counts"]
   return {k: counts[k] for k in ("train", "val", "test")}
@@ -110,7 +111,7 @@ def object_counts(workdir: Path) -> dict:
 
 def image_size(workdir: Path) -> int:
   """The side of a workdir's renders (its recipe's [render] image_size)."""
-  return json.loads(layout.recipe_file(workdir).read_text())["render"]["image_size"]
+  return read_json(layout.recipe_file(workdir))["render"]["image_size"]
 
 
 def parameter_counts(workdir: Path) -> dict:
@@ -136,7 +137,7 @@ def main(argv=None) -> int:
   if args.factor < 2 or min(factors) < 1:
     raise SystemExit(f"--factor must be >= 2; --steps, --object-factor, --image-factor and --width-factor "
                      f">= 1; got {args.factor} and {', '.join(map(str, factors))}")
-  recipe = json.loads(layout.recipe_file(base).read_text())
+  recipe = read_json(layout.recipe_file(base))
   job, steps = recipe["label"]["job"], recipe["outcome"]["steps"]
   if recipe["baseline"]["steps"] != steps:
     raise SystemExit(f"{base} trained DGGN for {steps} steps and the baseline for "
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
           *pinned, f'objects.path="{objects.resolve()}"')
     variants["objects"] = dest
   if args.image_factor > 1:
-    side = recipe["render"]["image_size"] * args.image_factor
+    side = image_size(base) * args.image_factor
     dest = base.with_name(f"{base.name}_images")
     copy_parts(base, dest, (layout.OBJECTS, layout.SCENES, layout.LABELS, layout.LABELS_EVAL))
     rerun(args.recipe, dest, ["render", "label", "eval_label", "train_shape", *_STAGES[1:]], *pinned,
