@@ -189,7 +189,7 @@ class Runner:
   def __init__(self, c: dict, cache: DataCache, premade: bool):
     import jax
     from jax.sharding import NamedSharding, PartitionSpec as P
-    from dggn_jax.models import build
+    from dggn_jax.models import build, parameter_count
     from dggn_jax.train import loop, steps
 
     stage, size, batch = c["stage"], c["size"], c["batch"]
@@ -203,7 +203,7 @@ class Runner:
     tx = steps.make_optimizer(cfg, params, loop.trainable_part(model_cfg, cfg))
     self.state = jax.device_put(steps.init_state(params, tx), NamedSharding(mesh, P()))
     self.batch = batch
-    self.info = {"params": int(sum(x.size for x in jax.tree.leaves(params)))}
+    self.info = {"params": parameter_count(params)}
     sampler = loop._sampler(data, cfg, "train", batch)  # the training loop's own on-device sampler
     self.key = jax.random.PRNGKey(cfg.seed)
     if premade:

@@ -116,14 +116,9 @@ def image_size(workdir: Path) -> int:
 
 def parameter_counts(workdir: Path) -> dict:
   """Parameters of each trained outcome model in a workdir (DGGN's with its shape network)."""
-  import jax
-  import numpy as np
-  from dggn_jax.models import build
-  counts = {}
-  for model in ("dggn", "baseline"):
-    _, params = build(trained_model(workdir, model), abstract=True)
-    counts[model] = int(sum(np.prod(leaf.shape) for leaf in jax.tree.leaves(params)))
-  return counts
+  from dggn_jax.models import build, parameter_count
+  return {model: parameter_count(build(trained_model(workdir, model), abstract=True)[1])
+          for model in ("dggn", "baseline")}
 
 
 def scaled(width, factor: int):

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dggn_jax.models import ModelConfig, build
+from dggn_jax.models import ModelConfig, build, parameter_count
 from dggn_jax.models.networks import apply
 from dggn_jax.sim.gripper import GripperSpec
 
@@ -49,6 +49,10 @@ def test_shapes_of_both_models():
   assert gda == gd
   assert jax.tree.map(lambda x: (x.shape, x.dtype), abstract) == jax.tree.map(lambda x: (x.shape, x.dtype), params)
   assert all(isinstance(x, jax.ShapeDtypeStruct) for x in jax.tree.leaves(abstract))
+  # parameter counts: the same for real and abstract params, and the sum of every leaf's size
+  sizes = [x.size for x in jax.tree.leaves(params)]
+  assert parameter_count(abstract) == parameter_count(params) == sum(sizes) > 0
+  assert parameter_count(pb) < parameter_count(params)  # the baseline has no shape network
 
 
 def test_baseline_is_dggn_without_geometry():

@@ -25,6 +25,8 @@ inside jitted functions, so training, CEM and checkpoints see plain pytrees.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from flax import nnx
@@ -226,6 +228,11 @@ def build(cfg: ModelConfig, seed: int = 0, abstract: bool = False):
   """
   make = lambda: DGGN(cfg, rngs=nnx.Rngs(seed))
   return nnx.split(nnx.eval_shape(make) if abstract else make())
+
+
+def parameter_count(params) -> int:
+  """Number of scalars in a params pytree (arrays or ``jax.ShapeDtypeStruct`` leaves alike)."""
+  return int(sum(math.prod(leaf.shape) for leaf in jax.tree.leaves(params)))
 
 
 def apply(graphdef, params, method: str, *args, **kwargs):
