@@ -95,9 +95,10 @@ def test_broad_phase_cap_keeps_every_touching_contact_and_sizes_the_contacts():
   assert max(box_mesh) > 6  # the cap bites
   full, capped = collide.make_condim(m), collide.make_condim(mc)
   assert len(full) - len(capped) == 4 * sum(max(0, n - 6) for n in box_mesh)  # 4 contacts a pair
+  forward = _forward(True)  # one jitted function: one compile per model, not per pose
   for pos in GRIPPER_AT:
-    a = _forward(True)(m, _placed(tm, m, pos))._impl.contact
-    b = _forward(True)(mc, _placed(tmc, mc, pos))._impl.contact
+    a = forward(m, _placed(tm, m, pos))._impl.contact
+    b = forward(mc, _placed(tmc, mc, pos))._impl.contact
     assert b.dist.shape == (len(capped),)
     key = lambda c: sorted((tuple(g), round(float(x), 5)) for g, x in zip(np.asarray(c.geom), np.asarray(c.dist))
                            if x < 0)
