@@ -52,3 +52,18 @@ def test_every_option_of_every_command_is_explained():
         rst.append(full)
   assert not missing, f"arguments without help: {missing}"
   assert not rst, f"descriptions with RST literals: {rst}"
+
+
+def test_versions_name_the_installed_packages():
+  import importlib.metadata
+  import platform
+
+  from dggn_jax import versions
+  got = versions.versions()
+  assert list(got) == ["python", *versions.PACKAGES]
+  assert got["python"] == platform.python_version()
+  assert got["jax"] == importlib.metadata.version("jax") and got["mujoco"] == importlib.metadata.version("mujoco")
+  assert versions.package_version("no-such-distribution-dggn") == versions.NOT_INSTALLED
+  line = versions.versions_line()
+  assert line.startswith(f"Python {platform.python_version()}, jax {got['jax']}, ") and line.endswith(
+      f"trimesh {got['trimesh']}")

@@ -261,6 +261,8 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
     assert set(t["dggn"]) - set(NOT_CATEGORIES) <= cats and {"all", "searches", "seconds"} <= set(t["dggn"])
   report = (work / "report" / "report.md").read_text()
   assert "Table I" in report and "Table II" in report and "Table III" in report
+  from dggn_jax.versions import package_version
+  assert f"mujoco {package_version('mujoco')}, mujoco-mjx {package_version('mujoco-mjx')}" in report
   for png in ("accuracy.png", "shapes.png", "local_views.png", "planning_trajectories.png", "training.png"):
     assert (work / "report" / png).stat().st_size > 1000, png
   # A re-run resumes: nothing is relabelled or retrained, evaluation and planning come from cache.

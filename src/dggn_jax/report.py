@@ -6,7 +6,6 @@ trajectories, accuracy / success charts, training curves). Everything is read fr
 from __future__ import annotations
 
 import json
-import platform
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
 from dggn_jax.objects.asset import category_order
+from dggn_jax.versions import versions_line
 
 # The paper's figures, for the reader's side-by-side (Tables I-III, "all" column).
 PAPER = {"outcome": {"baseline": {15: 71.42, 45: 71.32, 30: 69.50, 60: 70.18},
@@ -323,8 +323,8 @@ def write_report(pipe) -> Path:
   planning = read_json(layout.planning_file(W)) if layout.planning_file(W).exists() else None
   dev = jax.devices()[0]
   md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
-        f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}), "
-        f"JAX {jax.__version__}, Python {platform.python_version()}. Recipe: `{recipe.source}`.", ""]
+        f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}). "
+        f"Recipe: `{recipe.source}`.", "", f"Packages: {versions_line()}.", ""]
   md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages), ""]
   md += _data_section(W, stages)

@@ -28,7 +28,6 @@ raises an ImportError that says so when it is missing.
 
 from __future__ import annotations
 
-import importlib.metadata
 import time
 
 import jax
@@ -40,6 +39,7 @@ from dggn_jax.sim.model import PARK_POS, TrialModel
 from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
 from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_penetrations, lifted,
                                 outcome, pad_object_contacts, placed_check)
+from dggn_jax.versions import package_version
 
 # Contact slots per grasp in the batch's pool and constraint rows per grasp, by default. The
 # placement check is the crowded phase: at the appendix's noise most poses sink the palm into
@@ -47,13 +47,6 @@ from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_
 # the pool is shared, so a crowded grasp borrows from the others.
 CONTACTS_PER_GRASP = 128
 ROWS_PER_GRASP = 768
-
-
-def _version(package: str) -> str:
-  try:
-    return importlib.metadata.version(package)
-  except importlib.metadata.PackageNotFoundError:
-    return "(not installed)"
 
 
 def _warp_available() -> bool:
@@ -80,8 +73,8 @@ def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTAC
     try:
       model = mjx.put_model(m, impl="warp")
     except AttributeError as e:  # an MjModel field that this mujoco-mjx expects is not there
-      raise ImportError(f"mujoco-mjx {_version('mujoco-mjx')}'s Warp backend does not work with "
-                        f"mujoco {_version('mujoco')} ({e}); install a matching pair, e.g. "
+      raise ImportError(f"mujoco-mjx {package_version('mujoco-mjx')}'s Warp backend does not work with "
+                        f"mujoco {package_version('mujoco')} ({e}); install a matching pair, e.g. "
                         "pip install 'dggn_jax[warp]' (mujoco 4.1 with mujoco-mjx 4.1)") from e
     # MuJoCo Warp prints a line per world and step when the solver stops at its iteration limit,
     # which the labelling preset's 10 iterations do by design; the overflows that would make
