@@ -82,7 +82,8 @@ def main(argv=None) -> int:
             f"in collision, {row['success_rate']:.1%} succeed", flush=True)
     startup = pool.startup_s
   total = sum(r["grasps"] for r in rows) / sum(r["grasps"] / r["all_cores_grasps_per_s"] for r in rows)
-  out = {"cpu_cores": os.cpu_count(), "processes": procs, "host": platform.node(),
+  from dggn_jax.versions import host_line
+  out = {"cpu_cores": os.cpu_count(), "processes": procs, "host": platform.node(), "cpu": host_line(),
          "mujoco": mujoco.__version__, "objects": f"generate_set(per_category=1, seed={args.seed})",
          "perturbation": "appendix (5 cm, 20 deg)", "settings": LABEL_SETTINGS.to_dict(),
          "pool_startup_s": startup, "all_cores_grasps_per_s_overall": total, "rows": rows}

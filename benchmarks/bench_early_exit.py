@@ -94,8 +94,9 @@ def main(argv=None) -> int:
     totals["in_collision"] += int(coll.sum())
     totals["not_engaged"] += int(not_engaged.sum())
   n = max(totals["grasps"], 1)
+  from dggn_jax.versions import host_line
   summary = {
-      "benchmark": "early_exit", "host": platform.node(), "cpu_cores": os.cpu_count(),
+      "benchmark": "early_exit", "host": platform.node(), "cpu": host_line(), "cpu_cores": os.cpu_count(),
       "processes": procs, "settings": LABEL_SETTINGS.to_dict(), "grasps": totals["grasps"],
       "agreement": totals["agree"] / n, "disagreements": totals["grasps"] - totals["agree"],
       "stopped_in_collision": totals["in_collision"] / n,

@@ -101,9 +101,10 @@ def main() -> int:
   skipped = []
 
   def write(rows, complete):
+    from dggn_jax.versions import host_line
     summary = {
         "device": str(devices[0].device_kind), "num_devices": len(devices),
-        "platform": devices[0].platform, "cpu_cores": cores, "host": platform.node(),
+        "platform": devices[0].platform, "cpu_cores": cores, "host": platform.node(), "cpu": host_line(),
         "jax": jax.__version__, "objects": source, "complete": complete, "skipped": skipped,
         "label_settings": LABEL_SETTINGS.to_dict(), "reference_settings": REFERENCE_SETTINGS.to_dict(),
         "by_config": {c: {

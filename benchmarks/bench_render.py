@@ -169,8 +169,9 @@ def main(argv=None) -> int:
   p.add_argument("--out", default=None)
   args = p.parse_args(argv)
   import mujoco
+  from dggn_jax.versions import host_line
   result = {"benchmark": "render", "backend": args.backend, "rig": DEFAULT_RIG.to_dict(),
-            "host": {"platform": platform.platform(), "processor": platform.processor(),
+            "host": {"platform": platform.platform(), "processor": platform.processor(), "cpu": host_line(),
                      "cpu_count": os.cpu_count(), "python": platform.python_version(),
                      "mujoco": mujoco.__version__},
             "c_one_process": [], "c_all_cores": [], "mjx": []}

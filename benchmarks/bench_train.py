@@ -529,13 +529,14 @@ def main(argv=None):
   if args.mode == "gpu" and jax.default_backend() != "gpu":
     raise SystemExit(f"--mode gpu needs a GPU backend, JAX has {jax.default_backend()!r}")
   dev = jax.devices()[0]
+  from dggn_jax.versions import host_line
   result = {
       "benchmark": "train", "mode": args.mode, "quick": args.quick,
       "label": "CPU" if dev.platform == "cpu" else dev.device_kind,
       "device": dev.device_kind, "platform": dev.platform, "num_devices": jax.device_count(),
       "jax_version": jax.__version__, "jaxlib_version": jaxlib.__version__,
       "python": platform.python_version(), "host_cpu_count": os.cpu_count(),
-      "host_cpu": platform.processor() or platform.machine(), "argv": sys.argv[1:],
+      "host_cpu": platform.processor() or platform.machine(), "cpu": host_line(), "argv": sys.argv[1:],
       "loadavg_at_start": [round(x, 2) for x in os.getloadavg()],
       "note": ("CPU figures: absolute times on this host only (other processes may share its cores; "
                "each config records the 1-min load average before and after)" if dev.platform == "cpu"

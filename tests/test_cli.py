@@ -67,3 +67,32 @@ def test_versions_name_the_installed_packages():
   line = versions.versions_line()
   assert line.startswith(f"Python {platform.python_version()}, jax {got['jax']}, ") and line.endswith(
       f"trimesh {got['trimesh']}")
+
+
+EPYC_CPUINFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 25
+model\t\t: 17
+model name\t: AMD EPYC 9B14
+stepping\t: 1
+flags\t\t: fpu sse4_2 avx avx2 avx512f avx512bw
+
+processor\t: 1
+model name\t: Another CPU
+"""
+
+
+def test_the_host_is_named_by_its_first_processor():
+  import os
+  import platform
+
+  from dggn_jax import versions
+  assert versions.cpu_summary(EPYC_CPUINFO) == "AMD EPYC 9B14 (family 25, model 17, stepping 1, avx512f)"
+  no_avx512 = EPYC_CPUINFO.replace(" avx512f avx512bw", "").replace("cpu family\t: 25\n", "")
+  assert versions.cpu_summary(no_avx512) == "AMD EPYC 9B14 (model 17, stepping 1, avx2)"
+  assert versions.cpu_summary("Processor\t: ARMv8 rev 1\n") == "ARMv8 rev 1"
+  assert versions.cpu_summary("") == versions.cpu_summary("processor\t: 0\n") == ""
+  line = versions.host_line()
+  assert line.endswith(f", {len(os.sched_getaffinity(0))} CPUs, {platform.machine()}")
+  if versions.CPUINFO.exists():
+    assert line.startswith(versions.cpu_summary(versions.CPUINFO.read_text()))

@@ -196,6 +196,8 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress"]) == 0
   stages = json.loads((work / "stages.json").read_text())
   assert set(stages) == set(pipeline.STAGES)
+  from dggn_jax.versions import host_line, versions_line
+  assert all(r["host"] == host_line() and r["packages"] == versions_line() for r in stages.values())
   # The run's top level is what the layout names (what a reused workdir may hold), all of it.
   from dggn_jax import layout
   wrote = {p.name for p in work.iterdir()}
@@ -263,6 +265,7 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   assert "Table I" in report and "Table II" in report and "Table III" in report
   from dggn_jax.versions import package_version
   assert f"mujoco {package_version('mujoco')}, mujoco-mjx {package_version('mujoco-mjx')}" in report
+  assert f"Host: {host_line()}." in report and "on another machine" not in report
   for png in ("accuracy.png", "shapes.png", "local_views.png", "planning_trajectories.png", "training.png"):
     assert (work / "report" / png).stat().st_size > 1000, png
   # A re-run resumes: nothing is relabelled or retrained, evaluation and planning come from cache.
@@ -323,6 +326,24 @@ def test_report_says_why_a_category_is_not_in_the_tables():
           "50 failures (1,600 perturbed grasps simulated)") in text
   assert text.index("plate") < text.index("teapot")  # the paper's category order
   assert absent_categories_markdown(metas[2:3], {"cup": 300}) == []
+
+
+def test_report_names_the_stages_that_finished_on_another_machine_or_with_other_packages():
+  from dggn_jax.report import provenance_markdown
+  from dggn_jax.versions import host_line, versions_line
+  here = {"host": host_line(), "packages": versions_line()}
+  stages = {"train_shape": {"finished": "t", "host": "Some GPU box, 16 CPUs, x86_64",
+                            "packages": here["packages"]},
+            "render": {"finished": "t", **here},
+            "label": {"finished": "t", "host": here["host"], "packages": "Python 3.12.3, jax 0.11.2"},
+            "objects": {"finished": "t"},  # a record from before hosts were recorded
+            "evaluate": {"calls": [], "host": "elsewhere"}}  # never finished: not a result
+  text = "\n".join(provenance_markdown(stages))
+  assert "- `label` finished with Python 3.12.3, jax 0.11.2." in text
+  assert "- `train_shape` finished on Some GPU box, 16 CPUs, x86_64." in text
+  assert text.index("`label`") < text.index("`train_shape`")  # in stage order
+  assert "render" not in text and "objects" not in text and "evaluate" not in text
+  assert provenance_markdown({"render": {"finished": "t", **here}, "objects": {"finished": "t"}}) == []
 
 
 def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):

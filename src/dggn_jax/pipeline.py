@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dggn_jax import layout
+from dggn_jax import layout, versions
 from dggn_jax.io import atomic_write_json, read_json
 from dggn_jax.recipe import Recipe
 
@@ -86,7 +86,9 @@ class Pipeline:
   def _record(self, stage: str, seconds: float, info: dict, completed: bool = True) -> None:
     """``W/stages.json``: per stage the last call's seconds and info, and every call's seconds
     (``calls``; one interrupted by a signal or an error has ``completed: false``), so a stage that
-    took several calls (a resumed run) shows what it cost in all (``seconds_all_calls``)."""
+    took several calls (a resumed run) shows what it cost in all (``seconds_all_calls``). A finished
+    stage also records the machine and the packages it finished under (``host``, ``packages``),
+    which the report compares with its own."""
     path = layout.stages_file(self.workdir)
     rec = read_json(path) if path.exists() else {}
     now = time.strftime("%Y-%m-%d %H:%M:%S")
@@ -95,7 +97,8 @@ class Pipeline:
     total = round(sum(c["seconds"] for c in calls), 2)
     if completed:
       rec[stage] = {**info, "seconds": round(seconds, 2), "finished": now, "calls": calls,
-                    "seconds_all_calls": total}  # the wall time, not a stage's own "seconds" 
+                    "seconds_all_calls": total,  # the wall time, not a stage's own "seconds"
+                    "host": versions.host_line(), "packages": versions.versions_line()}
     else:
       rec[stage] = dict(prev, calls=calls, seconds_all_calls=total)
     atomic_write_json(path, rec)

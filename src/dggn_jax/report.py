@@ -19,7 +19,7 @@ from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
 from dggn_jax.objects.asset import category_order
-from dggn_jax.versions import versions_line
+from dggn_jax.versions import host_line, versions_line
 
 # The paper's figures, for the reader's side-by-side (Tables I-III, "all" column).
 PAPER = {"outcome": {"baseline": {15: 71.42, 45: 71.32, 30: 69.50, 60: 70.18},
@@ -70,6 +70,27 @@ def planning_markdown(tables: dict) -> str:
     lines.append("| rel. improvement (%) | " + " | ".join(_fmt(rel.get(c)) for c in cols) + " | |")
     out.append("\n".join(lines) + "\n")
   return "\n".join(out)
+
+
+def provenance_markdown(stages: dict) -> list[str]:
+  """Lines naming the stages that finished on another machine or under other packages than this
+  report is written with (``stages.json``'s ``host`` / ``packages``, absent in records older than
+  them); none when all agree."""
+  from dggn_jax.pipeline import STAGES
+  now = {"host": host_line(), "packages": versions_line()}
+  lines = []
+  for name in sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES)):
+    rec = stages[name]
+    if "finished" not in rec:
+      continue
+    where = [f"{prep} {rec[key]}" for key, prep in (("host", "on"), ("packages", "with"))
+             if rec.get(key, now[key]) != now[key]]
+    if where:
+      lines.append(f"- `{name}` finished {' and '.join(where)}.")
+  if not lines:
+    return []
+  return ["Stages that finished on another machine or with other packages than the above (a rerun "
+          "here need not give their numbers):", "", *lines, ""]
 
 
 def times_markdown(stages: dict) -> str:
@@ -324,7 +345,8 @@ def write_report(pipe) -> Path:
   dev = jax.devices()[0]
   md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
         f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}). "
-        f"Recipe: `{recipe.source}`.", "", f"Packages: {versions_line()}.", ""]
+        f"Recipe: `{recipe.source}`.", "", f"Packages: {versions_line()}.", "", f"Host: {host_line()}.", ""]
+  md += provenance_markdown(stages)
   md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages), ""]
   md += _data_section(W, stages)
