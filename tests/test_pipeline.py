@@ -338,12 +338,13 @@ def test_report_names_the_stages_that_finished_on_another_machine_or_with_other_
             "label": {"finished": "t", "host": here["host"], "packages": "Python 3.12.3, jax 0.11.2"},
             "objects": {"finished": "t"},  # a record from before hosts were recorded
             "evaluate": {"calls": [], "host": "elsewhere"}}  # never finished: not a result
-  text = "\n".join(provenance_markdown(stages))
+  text = "\n".join(provenance_markdown(stages, here["host"], here["packages"]))
   assert "- `label` finished with Python 3.12.3, jax 0.11.2." in text
   assert "- `train_shape` finished on Some GPU box, 16 CPUs, x86_64." in text
   assert text.index("`label`") < text.index("`train_shape`")  # in stage order
   assert "render" not in text and "objects" not in text and "evaluate" not in text
-  assert provenance_markdown({"render": {"finished": "t", **here}, "objects": {"finished": "t"}}) == []
+  assert provenance_markdown({"render": {"finished": "t", **here}, "objects": {"finished": "t"}},
+                             here["host"], here["packages"]) == []
 
 
 def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):

@@ -72,14 +72,20 @@ def planning_markdown(tables: dict) -> str:
   return "\n".join(out)
 
 
-def provenance_markdown(stages: dict) -> list[str]:
-  """Lines naming the stages that finished on another machine or under other packages than this
-  report is written with (``stages.json``'s ``host`` / ``packages``, absent in records older than
-  them); none when all agree."""
+def _in_stage_order(stages: dict) -> list[str]:
+  """The stage names of a ``stages.json`` record in pipeline order (unknown names last)."""
   from dggn_jax.pipeline import STAGES
-  now = {"host": host_line(), "packages": versions_line()}
+  return sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES))
+
+
+def provenance_markdown(stages: dict, host: str, packages: str) -> list[str]:
+  """Lines naming the stages that finished on another machine or under other packages than
+  ``host`` / ``packages`` (the report's own ``versions.host_line()`` / ``versions_line()``;
+  ``stages.json``'s ``host`` / ``packages``, absent in records older than them); none when all
+  agree."""
+  now = {"host": host, "packages": packages}
   lines = []
-  for name in sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES)):
+  for name in _in_stage_order(stages):
     rec = stages[name]
     if "finished" not in rec:
       continue
@@ -96,8 +102,7 @@ def provenance_markdown(stages: dict) -> list[str]:
 def times_markdown(stages: dict) -> str:
   """The stage time table: the last call's wall time, and where a stage took several calls
   (a resumed run, or one cut by a time limit) the sum over all of them."""
-  from dggn_jax.pipeline import STAGES
-  names = sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES))
+  names = _in_stage_order(stages)
   multi = any(len(stages[n].get("calls", [])) > 1 for n in names)
   head = "| stage | wall time (s) | finished |" if not multi else \
       "| stage | last call (s) | all calls (s) | calls (interrupted) | finished |"
@@ -343,10 +348,11 @@ def write_report(pipe) -> Path:
   evaluation = read_json(layout.evaluation_file(W)) if layout.evaluation_file(W).exists() else None
   planning = read_json(layout.planning_file(W)) if layout.planning_file(W).exists() else None
   dev = jax.devices()[0]
+  host, packages = host_line(), versions_line()
   md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
         f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}). "
-        f"Recipe: `{recipe.source}`.", "", f"Packages: {versions_line()}.", "", f"Host: {host_line()}.", ""]
-  md += provenance_markdown(stages)
+        f"Recipe: `{recipe.source}`.", "", f"Packages: {packages}.", "", f"Host: {host}.", ""]
+  md += provenance_markdown(stages, host, packages)
   md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages), ""]
   md += _data_section(W, stages)
