@@ -442,6 +442,7 @@ def main(argv=None):
   import jaxlib
   from dggn_jax import rig
   from dggn_jax import projector_pallas as pp
+  from dggn_jax.versions import host_line
 
   gpu = args.mode == "gpu"
   out = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
@@ -457,7 +458,7 @@ def main(argv=None):
   result = {
       "benchmark": "projector", "mode": args.mode, "device": dev.device_kind,
       "platform": dev.platform, "jax_version": jax.__version__,
-      "jaxlib_version": jaxlib.__version__, "python": platform.python_version(),
+      "jaxlib_version": jaxlib.__version__, "python": platform.python_version(), "cpu": host_line(),
       "batch": B, "views": V, "samples": D, "grid_resolution": grid.resolution,
       "warmup": args.warmup, "reps": reps, "xla_reps": xla_reps, "floor_note": FLOOR_NOTE,
       "targets": TARGETS, "configs": {},

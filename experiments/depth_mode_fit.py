@@ -25,6 +25,7 @@ import optax
 
 from dggn_jax import projector, rig
 from dggn_jax.demo import analytic_occupancy
+from dggn_jax.versions import host_line
 
 
 def fit(shape: str, mode: str, steps: int, size: int, seed: int = 0) -> dict:
@@ -92,7 +93,7 @@ def main() -> None:
             f"{1e3 * r['heldout_depth_l1_m']:.1f} mm  mask IoU {r['heldout_mask_iou']:.3f}  "
             f"({r['seconds']:.0f} s)", flush=True)
   args.out.parent.mkdir(parents=True, exist_ok=True)
-  args.out.write_text(json.dumps({"backend": jax.default_backend(), "machine": platform.processor(),
+  args.out.write_text(json.dumps({"backend": jax.default_backend(), "machine": platform.processor(), "cpu": host_line(),
                                   "jax": jax.__version__, "results": rows}, indent=2) + "\n")
   print(f"wrote {args.out}")
 

@@ -37,6 +37,7 @@ from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.reference import reference_trials
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.settings import LABEL_SETTINGS
+from dggn_jax.versions import host_line
 from hard_categories import scene_model
 
 CATEGORIES = ("cup", "mug", "sugarbowl", "teapot")
@@ -90,7 +91,7 @@ def main() -> int:
         rows[-1]["standard_hand_seeds_succeeding"] = standard_seeds_succeeding(category, gripper, args.objects)
       print(rows[-1], flush=True)
   result = {"settings": "LABEL_SETTINGS", "gripper": standard.to_dict(), "mujoco": mujoco.__version__,
-            "machine": platform.node(), "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
+            "machine": platform.node(), "cpu": host_line(), "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
   print(f"wrote {atomic_write_json(args.out, result)} ({result['seconds']} s)")
   return 0
 

@@ -41,6 +41,7 @@ from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import reference_trial, reference_trials
 from dggn_jax.sim.seeds import antipodal_seeds, grasp_rotation, mat_to_euler, perturb
 from dggn_jax.sim.settings import REFERENCE_SETTINGS
+from dggn_jax.versions import host_line
 
 TIP_HEIGHTS = (0.003, 0.006, 0.010, 0.015)  # m, fingertips above the table
 INSETS = (0.0, 0.004)  # m, grasp centre further in from the rim's middle
@@ -158,7 +159,7 @@ def main() -> int:
   ap.add_argument("--out", default="experiments/results/hard_categories.json")
   args = ap.parse_args()
   t0 = time.perf_counter()
-  result = {"settings": "REFERENCE_SETTINGS", "mujoco": mujoco.__version__, "machine": platform.node(),
+  result = {"settings": "REFERENCE_SETTINGS", "mujoco": mujoco.__version__, "machine": platform.node(), "cpu": host_line(),
             "plate_rim_grasps": plate_rims(args.objects),
             "verified_seeds": verified_seeds(args.categories, args.objects)}
   result["seconds"] = round(time.perf_counter() - t0, 1)

@@ -39,6 +39,7 @@ from dggn_jax.io import atomic_write_json
 from dggn_jax.sim.reference import ReferencePool
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.settings import LABEL_SETTINGS
+from dggn_jax.versions import host_line
 from hard_categories import scene_model
 
 CATEGORIES = ("bottle", "bowl", "cup", "mug", "sugarbowl", "teapot")
@@ -157,7 +158,7 @@ def main() -> int:
       "settings": "LABEL_SETTINGS", "scales": [{"pos_std_m": p, "rot_std_deg": r} for p, r in SCALES],
       "objects_per_category": args.objects, "seeds": args.seeds, "per_seed": args.per_seed,
       "keep": args.keep, "copies": args.copies, "mujoco": mujoco.__version__,
-      "machine": platform.node(), "draws": draws, "seconds": round(time.perf_counter() - t0, 1)}
+      "machine": platform.node(), "cpu": host_line(), "draws": draws, "seconds": round(time.perf_counter() - t0, 1)}
   print(f"wrote {atomic_write_json(args.out, result)} ({result['seconds']} s)")
   return 0
 

@@ -32,6 +32,7 @@ from dggn_jax.io import atomic_write_json
 from dggn_jax.sim.reference import contacts, reference_trial
 from dggn_jax.sim.seeds import antipodal_seeds, perturb
 from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
+from dggn_jax.versions import host_line
 from hard_categories import rim_grasps, scene_model, summary
 
 CATEGORIES = ("bottle", "bowl", "cup", "mug", "sugarbowl", "teapot")
@@ -104,7 +105,7 @@ def main() -> int:
   print(rows[-1], flush=True)
   result = {"settings": "LABEL_SETTINGS", "min_object_rise_m": LABEL_SETTINGS.min_object_rise,
             "lift_height_m": LABEL_SETTINGS.lift_height, "mujoco": mujoco.__version__,
-            "machine": platform.node(), "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
+            "machine": platform.node(), "cpu": host_line(), "rows": rows, "seconds": round(time.perf_counter() - t0, 1)}
   print(f"wrote {atomic_write_json(args.out, result)} ({result['seconds']} s)")
   return 0
 

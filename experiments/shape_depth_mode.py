@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from dggn_jax import layout
+from dggn_jax.versions import host_line
 from joint_finetune import copy_parts, rerun, write_result
 
 _DATA_STAGES = ("objects", "render", "label", "eval_label")
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
   result = {"experiment": "shape network pre-training with each projector depth mode",
             "recipe": args.recipe, "shape_steps": args.steps or recipe_json["shape"]["steps"],
             "seeds": args.seeds, "rows": rows, "mean_over_seeds": summary,
-            "python": platform.python_version(), "machine": platform.node()}
+            "python": platform.python_version(), "machine": platform.node(), "cpu": host_line()}
   write_result(result, Path(args.out or f"experiments/results/shape_depth_mode_{args.recipe}.json"))
   return 0
 
