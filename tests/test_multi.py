@@ -48,6 +48,13 @@ def scenes():
   return out
 
 
+@pytest.fixture(scope="module")
+def per_scene(scenes):
+  """Each scene's grasps labelled by its own BatchLabeller (unpadded model): the reference of
+  the multi-scene tests, computed once."""
+  return [BatchLabeller(mt, BATCH)(acts) for _, mt, acts in scenes]
+
+
 def test_objects_with_different_meshes_share_a_structure_and_padding_reaches_the_largest(scenes):
   (_, ma, _), (_, mb, _) = scenes
   assert structure_key(ma) == structure_key(mb)
@@ -69,11 +76,11 @@ def test_objects_with_different_meshes_share_a_structure_and_padding_reaches_the
         settings=SETTINGS))])
 
 
-def test_multi_scene_labels_equal_per_scene_labels_with_padded_hulls(scenes):
+def test_multi_scene_labels_equal_per_scene_labels_with_padded_hulls(scenes, per_scene):
   """Two scenes, one with enlarged hulls, packed 8 grasps a row, 3 rows a call: every field equals
   the per-scene BatchLabeller's (unpadded model) result."""
   (_, ma, acts_a), (_, mb, acts_b) = scenes
-  ref = [BatchLabeller(ma, BATCH)(acts_a), BatchLabeller(mb, BATCH)(acts_b)]
+  ref = per_scene
   labeller = MultiSceneLabeller(row_size=8, rows_per_call=3)
   out = labeller([ma, _enlarged(mb)], [acts_a, acts_b])
   assert labeller.calls == 2  # ceil(20/8) + ceil(13/8) = 5 rows -> 2 calls of 3 rows
@@ -106,12 +113,12 @@ def test_multi_scene_labeller_checks_its_input(scenes):
   assert group_by_structure([ma, ma]) == [[0, 1]]
 
 
-def test_scene_executor_runs_interleaved_scenes_in_one_batch(scenes):
+def test_scene_executor_runs_interleaved_scenes_in_one_batch(scenes, per_scene):
   """Planning's executor on MJX: rows of two scenes in any order, same labels as per scene."""
   from dggn_jax.sim.executor import SceneExecutor
   from dggn_jax.sim.primitives import box_asset as box
-  (_, ma, acts_a), (_, mb, acts_b) = scenes
-  ref_a, ref_b = BatchLabeller(ma, BATCH)(acts_a)["success"], BatchLabeller(mb, BATCH)(acts_b)["success"]
+  (_, _, acts_a), (_, _, acts_b) = scenes
+  ref_a, ref_b = per_scene[0]["success"], per_scene[1]["success"]
   ex = SceneExecutor([("a", box(size=(0.05, 0.08, 0.12)), POSE),
                       ("b", box(size=(0.04, 0.06, 0.10), name="box2"), POSE)], SETTINGS,
                      backend="mjx", batch_size=24, row_size=8)  # the program of the test above
@@ -141,7 +148,7 @@ def test_scene_executor_on_c_mujoco_pool_equals_serial_trials(scenes):
   assert ex._pool is None
 
 
-def test_filler_pieces_make_one_structure_and_change_no_label(scenes):
+def test_filler_pieces_make_one_structure_and_change_no_label(scenes, per_scene):
   """piece_bins: 7- and 9-piece bowls padded to 12 pieces share a structure; a filler changes
   neither C MuJoCo's labels nor MJX's (box with one filler, rows of the multi-scene program)."""
   from dggn_jax.sim.primitives import bowl_asset
@@ -150,7 +157,7 @@ def test_filler_pieces_make_one_structure_and_change_no_label(scenes):
   bowls = [make_mjx_trial(build_trial_model(bowl_asset(segments=n), POSE, settings=binned)) for n in (6, 8)]
   assert len(hull_sizes(bowls[0])[0]) == len(hull_sizes(bowls[1])[0]) == 12
   assert structure_key(bowls[0]) == structure_key(bowls[1])
-  (tm, ma, acts), _ = scenes
+  (tm, _, acts), _ = scenes
   tm_f = build_trial_model(box_asset(size=(0.05, 0.08, 0.12)), POSE, settings=binned)
   assert tm_f.mj_model.ngeom == tm.mj_model.ngeom + 1
   np.testing.assert_allclose(tm_f.settled_pose.pos, tm.settled_pose.pos, atol=1e-9)
@@ -158,24 +165,24 @@ def test_filler_pieces_make_one_structure_and_change_no_label(scenes):
   for k in ("success", "valid", "in_collision"):
     np.testing.assert_array_equal(ref_f[k], ref[k], err_msg=k)
   out = MultiSceneLabeller(row_size=8, rows_per_call=3)([make_mjx_trial(tm_f)], [acts])[0]
-  np.testing.assert_array_equal(out["success"], BatchLabeller(ma, BATCH)(acts)["success"])
+  np.testing.assert_array_equal(out["success"], per_scene[0]["success"])
   with pytest.raises(ValueError, match="piece_bins"):
     SETTINGS.replace(piece_bins=(12, 8))
 
 
-def test_early_exit_drops_decided_trials_and_keeps_the_labels(box_trials, scenes):
+def test_early_exit_drops_decided_trials_and_keeps_the_labels(box_trials, scenes, per_scene):
   """TrialSettings.early_exit, two scenes packed 8 grasps a row: placement for all, close for the
   poses not in collision, lift for the grasps whose pads both touch: the labels of the full
   trial (MJX and C alike), and every lifted grasp's fields equal the full trial's."""
   tm, actions, full_a, ref_a = box_trials
-  _, mb, acts_b = scenes[1]
+  acts_b = scenes[1][2]
   exiting = SETTINGS.replace(early_exit=True)
   ma_e = make_mjx_trial(build_trial_model(BOX, POSE, settings=exiting))
   mb_e = make_mjx_trial(build_trial_model(box_asset(size=(0.04, 0.06, 0.10), name="box2"), POSE,
                                           settings=exiting))
   labeller = MultiSceneLabeller(row_size=8, rows_per_call=3)
   out = labeller([ma_e, mb_e], [actions, acts_b])
-  full = [full_a, BatchLabeller(mb, BATCH)(acts_b)]
+  full = [full_a, per_scene[1]]
   for o, f in zip(out, full):
     np.testing.assert_array_equal(o["success"], f["success"])
     np.testing.assert_array_equal(o["in_collision"], f["in_collision"])
