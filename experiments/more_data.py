@@ -31,9 +31,10 @@ DGGN's outcome stage and the baseline CNN again (same rate, batch and seed):
 
 Run it again to resume. Reported: per workdir the training grasps and their success rate, the
 outcome steps, and both networks' accuracy per elevation (all categories), with the binomial
-standard error of one cell. About 55 minutes for the quickstart on a 2-core CPU, 19 more for the
-images variant and 13 for the widths variant. A factor of 1 skips the objects, images or widths
-variant.
+standard error of one cell; per workdir the wall seconds of its stages over all calls
+(``stage_seconds``), and ``wall_s`` for this call alone. About 55 minutes for the quickstart on a
+2-core CPU, 19 more for the images variant and 13 for the widths variant. A factor of 1 skips the
+objects, images or widths variant.
 """
 
 from __future__ import annotations
@@ -98,6 +99,13 @@ def training_grasps(workdir: Path) -> dict:
   """The label stage's counts of a finished workdir: grasps and their success rate."""
   info = read_json(layout.stages_file(workdir))["label"]
   return {"grasps": info["grasps"], "success_rate": info["success_rate"]}
+
+
+def stage_seconds(workdir: Path) -> float:
+  """Wall seconds of every call of every stage that ran in a workdir (``seconds_all_calls`` of its
+  stages.json: resumed calls included, copied parts not)."""
+  return round(sum(r.get("seconds_all_calls", r.get("seconds", 0.0))
+                   for r in read_json(layout.stages_file(workdir)).values()), 1)
 
 
 def object_counts(workdir: Path) -> dict:
@@ -178,9 +186,11 @@ def main(argv=None) -> int:
       "se_points_at_60pct": se_points(n, 0.6),
       "variants": {name: {"workdir": str(w), "training": training_grasps(w), "objects": object_counts(w),
                           "image_size": image_size(w), "parameters": parameter_counts(w),
+                          "stage_seconds": stage_seconds(w),
                           "outcome_steps": args.steps if name.endswith("steps") else steps,
                           "accuracy": {m: accuracy(w, m) for m in ("dggn", "baseline")}}
                    for name, w in variants.items()},
+      # this call's wall time: a resumed run's is its own call's; "stage_seconds" counts every call
       "wall_s": round(time.perf_counter() - t0, 1), "python": platform.python_version()}
   write_result(result, Path(args.out or f"experiments/results/more_data_{args.recipe}.json"))
   return 0

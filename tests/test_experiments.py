@@ -33,3 +33,20 @@ def test_experiment_help(script, monkeypatch, capsys):
   assert stop.value.code == 0
   out = capsys.readouterr().out
   assert out.startswith("usage:") and script.name in out, out[:300]
+
+
+def test_more_data_counts_every_call_of_every_stage(tmp_path, monkeypatch):
+  """more_data's per-workdir time: a resumed stage's calls all count; an old record has only seconds."""
+  import json
+  from dggn_jax import layout
+  monkeypatch.syspath_prepend(str(EXPERIMENTS))
+  spec = importlib.util.spec_from_file_location("experiment_more_data", EXPERIMENTS / "more_data.py")
+  more_data = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(more_data)
+  stages = {"label": {"seconds": 3.0, "calls": [{"seconds": 40.0}, {"seconds": 3.0}],
+                      "seconds_all_calls": 43.0},
+            "train_dggn": {"seconds": 12.25}}
+  path = layout.stages_file(tmp_path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  path.write_text(json.dumps(stages))
+  assert more_data.stage_seconds(tmp_path) == 55.2  # 43 + 12.25, to a tenth
