@@ -345,6 +345,11 @@ def test_report_names_the_stages_that_finished_on_another_machine_or_with_other_
   assert "render" not in text and "objects" not in text and "evaluate" not in text
   assert provenance_markdown({"render": {"finished": "t", **here}, "objects": {"finished": "t"}},
                              here["host"], here["packages"]) == []
+  # the data section lists a stage's own counts, not the record's bookkeeping
+  from dggn_jax.report import _data_section
+  data = "\n".join(_data_section({"objects": {"finished": "t", "seconds": 0.2,
+                                  "calls": [], "objects": 21, **here}}))
+  assert "* objects: objects 21" in data and "host" not in data and "packages" not in data
 
 
 def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):

@@ -355,7 +355,7 @@ def write_report(pipe) -> Path:
   md += provenance_markdown(stages, host, packages)
   md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages), ""]
-  md += _data_section(W, stages)
+  md += _data_section(stages)
   figs = {}
   if evaluation:
     out_t = evaluation["outcome"]
@@ -445,13 +445,18 @@ def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
           + "; ".join(parts) + ".", ""]
 
 
-def _data_section(W: Path, stages: dict) -> list[str]:
+# What pipeline._record adds to each stage's own info: its times and where it finished, which the
+# header and the stage table report; the data section shows the rest.
+_RECORD_KEYS = ("seconds", "finished", "calls", "seconds_all_calls", "host", "packages")
+
+
+def _data_section(stages: dict) -> list[str]:
   lines = ["## Data", ""]
   for name, what in (("objects", "objects"), ("render", "renders"), ("label", "training grasps"),
                      ("eval_label", "evaluation grasps")):
     rec = stages.get(name)
     if rec:
-      info = {k: v for k, v in rec.items() if k not in ("seconds", "finished", "calls", "seconds_all_calls")}
+      info = {k: v for k, v in rec.items() if k not in _RECORD_KEYS}
       lines.append(f"* {what}: " + ", ".join(f"{k} {_fmt(v, 3) if isinstance(v, float) else v}"
                                              for k, v in info.items()))
   return lines + [""]
