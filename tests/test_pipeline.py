@@ -352,6 +352,13 @@ def test_report_names_the_stages_that_finished_on_another_machine_or_with_other_
   assert "* objects: objects 21" in data and "host" not in data and "packages" not in data
 
 
+def test_a_stage_record_adds_exactly_the_bookkeeping_keys_the_report_leaves_out(tmp_path):
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False)
+  pipe._record("objects", 1.5, {"objects": 21})
+  rec = json.loads((tmp_path / "w" / "stages.json").read_text())["objects"]
+  assert set(rec) == {"objects", *pipeline.RECORD_KEYS}
+
+
 def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):
   pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False)
   with pytest.raises(ValueError, match="nothing to report in .*no stage has finished"):

@@ -39,6 +39,8 @@ STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn
           "evaluate", "plan", "report")
 TRAIN_RUNS = {"train_shape": ("dggn", "shape"), "train_dggn": ("dggn", "outcome"),
               "train_baseline": ("baseline", "outcome")}
+# What Pipeline._record adds to a stage's own info in stages.json: its times and where it finished.
+RECORD_KEYS = ("seconds", "finished", "calls", "seconds_all_calls", "host", "packages")
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:

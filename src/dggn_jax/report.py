@@ -19,6 +19,7 @@ from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
 from dggn_jax.objects.asset import category_order
+from dggn_jax.pipeline import RECORD_KEYS
 from dggn_jax.versions import host_line, versions_line
 
 # The paper's figures, for the reader's side-by-side (Tables I-III, "all" column).
@@ -445,18 +446,14 @@ def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
           + "; ".join(parts) + ".", ""]
 
 
-# What pipeline._record adds to each stage's own info: its times and where it finished, which the
-# header and the stage table report; the data section shows the rest.
-_RECORD_KEYS = ("seconds", "finished", "calls", "seconds_all_calls", "host", "packages")
-
-
 def _data_section(stages: dict) -> list[str]:
+  """Each data stage's own counts; its times and host are in the header and the stage table."""
   lines = ["## Data", ""]
   for name, what in (("objects", "objects"), ("render", "renders"), ("label", "training grasps"),
                      ("eval_label", "evaluation grasps")):
     rec = stages.get(name)
     if rec:
-      info = {k: v for k, v in rec.items() if k not in _RECORD_KEYS}
+      info = {k: v for k, v in rec.items() if k not in RECORD_KEYS}
       lines.append(f"* {what}: " + ", ".join(f"{k} {_fmt(v, 3) if isinstance(v, float) else v}"
                                              for k, v in info.items()))
   return lines + [""]
