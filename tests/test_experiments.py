@@ -21,13 +21,19 @@ def test_experiment_scripts_found():
   assert len(SCRIPTS) >= 10, f"expected the experiment scripts under {EXPERIMENTS}, found {SCRIPTS}"
 
 
-@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.stem)
-def test_experiment_help(script, monkeypatch, capsys):
+def _load(script: pathlib.Path, monkeypatch):
+  """The script as a module, its sibling helpers importable as `python experiments/x.py` finds them."""
   monkeypatch.syspath_prepend(str(EXPERIMENTS))
-  monkeypatch.setattr(sys, "argv", [script.name, "--help"])
   spec = importlib.util.spec_from_file_location(f"experiment_{script.stem}", script)
   module = importlib.util.module_from_spec(spec)
   spec.loader.exec_module(module)  # the __main__ guard keeps main() from running on import
+  return module
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.stem)
+def test_experiment_help(script, monkeypatch, capsys):
+  monkeypatch.setattr(sys, "argv", [script.name, "--help"])
+  module = _load(script, monkeypatch)
   with pytest.raises(SystemExit) as stop:
     module.main()
   assert stop.value.code == 0
@@ -39,14 +45,9 @@ def test_more_data_counts_every_call_of_every_stage(tmp_path, monkeypatch):
   """more_data's per-workdir time: a resumed stage's calls all count; an old record has only seconds."""
   import json
   from dggn_jax import layout
-  monkeypatch.syspath_prepend(str(EXPERIMENTS))
-  spec = importlib.util.spec_from_file_location("experiment_more_data", EXPERIMENTS / "more_data.py")
-  more_data = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(more_data)
+  more_data = _load(EXPERIMENTS / "more_data.py", monkeypatch)
   stages = {"label": {"seconds": 3.0, "calls": [{"seconds": 40.0}, {"seconds": 3.0}],
                       "seconds_all_calls": 43.0},
             "train_dggn": {"seconds": 12.25}}
-  path = layout.stages_file(tmp_path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  path.write_text(json.dumps(stages))
+  layout.stages_file(tmp_path).write_text(json.dumps(stages))
   assert more_data.stage_seconds(tmp_path) == 55.2  # 43 + 12.25, to a tenth

@@ -19,7 +19,7 @@ from dggn_jax.io import atomic_open, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
 from dggn_jax.objects.asset import category_order
-from dggn_jax.pipeline import RECORD_KEYS
+from dggn_jax.pipeline import RECORD_KEYS, STAGES
 from dggn_jax.versions import host_line, versions_line
 
 # The paper's figures, for the reader's side-by-side (Tables I-III, "all" column).
@@ -75,7 +75,6 @@ def planning_markdown(tables: dict) -> str:
 
 def _in_stage_order(stages: dict) -> list[str]:
   """The stage names of a ``stages.json`` record in pipeline order (unknown names last)."""
-  from dggn_jax.pipeline import STAGES
   return sorted(stages, key=lambda n: STAGES.index(n) if n in STAGES else len(STAGES))
 
 
