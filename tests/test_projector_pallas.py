@@ -82,12 +82,12 @@ def _assert_march_equal(got, want):
 
 
 @pytest.mark.parametrize("binary,layout", [
-    (False, dict(block_rays=32)),  # several programs, the last one padded
+    (False, dict(block_rays=32)),  # several programs, the last one padded; default corners (packed)
     (True, dict(block_rays=128)),  # one program; a binary grid has many near-ties
     (False, dict(block_rays=32, image_width=8)),  # 4 x 8 pixel tiles
     (True, dict(block_rays=32, image_width=8)),
-    (False, dict(block_rays=32, corners="packed")),  # the per-cell corner table
-    (True, dict(block_rays=32, image_width=8, corners="packed")),
+    (False, dict(block_rays=32, corners="grid")),  # corners read from the padded grid itself
+    (True, dict(block_rays=32, image_width=8, corners="grid")),
     (False, dict(block_rays=32, corners="packed_vec")),  # one (rays, 8) load, summed by reduction
     (True, dict(block_rays=32, image_width=8, corners="packed_vec")),
 ])

@@ -2,8 +2,9 @@
 
 ``march`` is ``projector._march_xla`` as one kernel: each program takes a block of pixel rays of one
 camera, walks the D sample depths in a ``fori_loop`` and, at every sample, gathers the 8 trilinear
-corners straight from the zero-padded, flattened (R + 2)^3 occupancy grid in global memory (34^3
-floats = 157 KB, which stays in L1/L2) and folds the sample into five running per-ray reductions
+corners from a table in global memory (by default, ``corners="packed"``, each cell's 8 corners of
+the zero-padded grid as 8 contiguous floats, 33^3 x 8 = 1.1 MB; or the padded grid itself, 34^3
+floats = 157 KB) and folds the sample into five running per-ray reductions
 held in registers (max U and its arg-max, first depth with U > 0.5, min blended depth and its
 arg-min). The (N, D) sample volume never exists.
 
@@ -63,7 +64,9 @@ DEFAULT_BLOCK_RAYS = 256
 DEFAULT_NUM_WARPS = 4
 DEFAULT_TILE_WIDTH = 8
 CORNERS = ("grid", "packed", "packed_vec")
-DEFAULT_CORNERS = "grid"
+# "packed": 3.33 ms vs "grid" 3.65 ms for the global forward at B=256 x 4 views on an H100
+# (bench_projector.py sweep, 2026-12-21, benchmarks/results/projector_h100.json); same bits.
+DEFAULT_CORNERS = "packed"
 _MIN_TILE_RAYS = 32
 
 
