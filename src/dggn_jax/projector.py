@@ -217,7 +217,8 @@ def _forward(cfg: _Static, occupancy, view, projection) -> _March:
   origin, dirs, depths, far = _rays(cfg, view, projection)
   if cfg.impl == "pallas":
     from dggn_jax import projector_pallas  # GPU kernel, imported on demand
-    # Pixel tiles (image_width) halved the H100 forward: 3.9 vs 7.7 ms (benchmarks/results).
+    # Pixel tiles (image_width): H100 forward 3.65 vs 3.84 ms with grid corners, 3.34 vs 3.33 ms with
+    # the default packed table (sweep of 2026-12-21, benchmarks/results/projector_h100.json).
     return projector_pallas.march(occupancy, cfg.grid, origin, dirs, depths, far,
                                   image_width=cfg.width)
   return _march_xla(_pad_flat(occupancy), cfg.grid.resolution, cfg.grid, origin, dirs, depths, far)

@@ -2,9 +2,9 @@
 
 ``march`` is ``projector._march_xla`` as one kernel: each program takes a block of pixel rays of one
 camera, walks the D sample depths in a ``fori_loop`` and, at every sample, gathers the 8 trilinear
-corners from a table in global memory (by default, ``corners="packed"``, each cell's 8 corners of
-the zero-padded grid as 8 contiguous floats, 33^3 x 8 = 1.1 MB; or the padded grid itself, 34^3
-floats = 157 KB) and folds the sample into five running per-ray reductions
+corners from a table in global memory (by default, ``corners="packed"``, ``_pack_cells``' table of
+each cell's 8 corners of the zero-padded grid; or the padded grid itself, 34^3 floats = 157 KB) and
+folds the sample into five running per-ray reductions
 held in registers (max U and its arg-max, first depth with U > 0.5, min blended depth and its
 arg-min). The (N, D) sample volume never exists.
 
