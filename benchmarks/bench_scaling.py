@@ -79,16 +79,18 @@ def _train_run(c: dict, stage: str, batch: int, data, views, mesh) -> dict:
   graphdef, params = build(model_cfg, cfg.seed)
   tx = steps.make_optimizer(cfg, params, loop.trainable_part(model_cfg, cfg))
   state = jax.device_put(steps.init_state(params, tx), NamedSharding(mesh, P()))
-  step = steps.make_train_step(graphdef, model_cfg, cfg, tx, loop._sampler(data, cfg, "train", batch), mesh)
+  sample, inputs = loop.make_sampler(data, cfg, "train", batch)
+  inputs = jax.device_put(dict(inputs, data=views), NamedSharding(mesh, P()))
+  step = steps.make_train_step(graphdef, model_cfg, cfg, tx, sample, mesh)
   key = jax.random.PRNGKey(cfg.seed)
   t0 = time.perf_counter()
-  compiled = step.lower(state, key, views).compile()
+  compiled = step.lower(state, key, inputs).compile()
   t1 = time.perf_counter()
   out = {"global_batch": batch, "compile_s": round(t1 - t0, 3), "loss": [], "grad_norm": [], "param_norm": []}
   times = []
   for i in range(1 + c["steps"]):  # step 0: the first run of the executable, untimed
     t0 = time.perf_counter()
-    state, m = compiled(state, key, views)
+    state, m = compiled(state, key, inputs)
     m = jax.device_get(jax.block_until_ready(m))
     if i:
       times.append(time.perf_counter() - t0)

@@ -204,24 +204,25 @@ class Runner:
     self.state = jax.device_put(steps.init_state(params, tx), NamedSharding(mesh, P()))
     self.batch = batch
     self.info = {"params": parameter_count(params)}
-    sampler = loop._sampler(data, cfg, "train", batch)  # the training loop's own on-device sampler
+    sampler, inputs = loop.make_sampler(data, cfg, "train", batch)  # the training loop's own sampler
+    inputs = jax.device_put(dict(inputs, data=views), NamedSharding(mesh, P()))
     self.key = jax.random.PRNGKey(cfg.seed)
     if premade:
       sample = jax.jit(sampler)
       t0 = time.perf_counter()
-      feed = jax.block_until_ready(sample(self.key, views))
+      feed = jax.block_until_ready(sample(self.key, inputs))
       self.info["sampler_compile_s"] = round(time.perf_counter() - t0, 3)
       times = []
       for i in range(10):
         t0 = time.perf_counter()
-        jax.block_until_ready(sample(jax.random.fold_in(self.key, i + 1), views))
+        jax.block_until_ready(sample(jax.random.fold_in(self.key, i + 1), inputs))
         times.append(time.perf_counter() - t0)
       self.info["sampler_alone_median_ms"] = float(np.median(times) * 1e3)
       self.info["batch_bytes"] = _nbytes(feed)
       sample_fn = lambda _key, b: b  # noqa: E731 - the same step, fed the pre-made batch
       self.data = feed
     else:
-      sample_fn, self.data = sampler, views
+      sample_fn, self.data = sampler, inputs
     step = steps.make_train_step(graphdef, model_cfg, cfg, tx, sample_fn, mesh)
     t0 = time.perf_counter()
     lowered = step.lower(self.state, self.key, self.data)

@@ -54,7 +54,14 @@ def _allowed_views(data: StageData, cfg: TrainConfig) -> jax.Array:
   return jnp.asarray(idx, jnp.int32)
 
 
-def _sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
+def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
+  """The on-device batch sampler of a split and its inputs: ``sample(key, inputs) -> batch``.
+
+  The scene, view and grasp arrays are the sampler's inputs (pass them to the jitted step as an
+  argument), not constants it closes over: closed over, XLA embeds them in the program and, on the
+  GPU, constant-folds the balanced draw's cumulative sum over every grasp (a folding alarm of 1-2 s
+  per pass at vr101's 120K grasps, 2026-12-21 on the H200) and a new dataset means a new program.
+  """
   views = _allowed_views(data, cfg)
   if cfg.stage == "shape":
     scenes = jnp.asarray(data.train_scenes if split == "train" else data.val_scenes, jnp.int32)
@@ -62,14 +69,16 @@ def _sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
       raise ValueError(f"no {split} scenes to {'train' if split == 'train' else 'validate'} the shape network "
                        f"on: the object set has no {split} objects (`dggn objects list` shows the splits; "
                        f"`dggn objects import ... --split {split}` adds some)")
-    return lambda key, views_data: steps.sample_shape_batch(key, views_data, scenes, views, batch,
-                                                            cfg.views_per_scene)
+    k = cfg.views_per_scene
+    return (lambda key, d: steps.sample_shape_batch(key, d["data"], d["scenes"], d["views"], batch, k),
+            {"data": data.views, "scenes": scenes, "views": views})
   grasps = data.train_grasps if split == "train" else data.val_grasps
   if grasps is None or grasps.label.shape[0] == 0:
     raise ValueError(f"no {split} grasps to {'train' if split == 'train' else 'validate'} the outcome network "
                      f"on: label the {split} scenes (`dggn label`), or the object set has no {split} objects")
-  return lambda key, views_data: steps.sample_outcome_batch(key, views_data, grasps, views, batch,
-                                                            cfg.balanced_batches)
+  balanced = cfg.balanced_batches
+  return (lambda key, d: steps.sample_outcome_batch(key, d["data"], d["grasps"], d["views"], batch, balanced),
+          {"data": data.views, "grasps": jax.tree.map(jnp.asarray, grasps), "views": views})
 
 
 # Keys that may change between a run and its resumption (a longer schedule, other logging).
@@ -130,12 +139,14 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   else:
     state = jax.device_put(steps.init_state(params, tx), replicated)
   start = int(state.step)
-  views_data = jax.device_put(data.views, replicated)
-  step_fn = steps.make_train_step(graphdef, model_cfg, cfg, tx, _sampler(data, cfg, "train", cfg.batch_size),
-                                  mesh)
+  views_data = jax.device_put(data.views, replicated)  # once: both samplers' inputs share it
+  sample, inputs = make_sampler(data, cfg, "train", cfg.batch_size)
+  inputs = jax.device_put(dict(inputs, data=views_data), replicated)
+  step_fn = steps.make_train_step(graphdef, model_cfg, cfg, tx, sample, mesh)
   evaluate = steps.make_eval_fn(graphdef, model_cfg, cfg)
-  val_sample = jax.jit(_sampler(data, cfg, "val", cfg.batch_size))
-  val_batches = [val_sample(jax.random.PRNGKey(VAL_KEY + i), views_data) for i in range(VAL_BATCHES)]
+  val_sample, val_inputs = make_sampler(data, cfg, "val", cfg.batch_size)
+  val_sample, val_inputs = jax.jit(val_sample), jax.device_put(dict(val_inputs, data=views_data), replicated)
+  val_batches = [val_sample(jax.random.PRNGKey(VAL_KEY + i), val_inputs) for i in range(VAL_BATCHES)]
   key = jax.random.PRNGKey(cfg.seed)
   log = open(workdir / "metrics.jsonl", "a")
   last_val: dict = {}
@@ -148,7 +159,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   try:
     step = start
     while step < end:
-      new_state, metrics = step_fn(state, key, views_data)
+      new_state, metrics = step_fn(state, key, inputs)
       step += 1
       saving = step % cfg.checkpoint_every == 0 or step == end
       if step % cfg.log_every == 0 or saving:  # never checkpoint an unchecked state
