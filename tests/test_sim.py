@@ -131,7 +131,7 @@ def _stepped_trial(tm, action):
   import mujoco
   from dggn_jax.sim.model import PARK_POS
   from dggn_jax.sim.reference import _place, contacts, initial_collision
-  from dggn_jax.sim.trial import lift_profile
+  from dggn_jax.sim.model import lift_profile
   m, s = tm.mj_model, tm.settings
   data = mujoco.MjData(m)
   action = np.asarray(action, np.float64)

@@ -158,3 +158,10 @@ def build_trial_model(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec
   check.qpos0[a:a + 7] = q
   settled = ObjectPose(pos=tuple(float(x) for x in q[:3]), quat=tuple(float(x) for x in q[3:]))
   return dataclasses.replace(tm, settled_pose=settled)
+
+
+def lift_profile(lift_steps: int, lift_height: float) -> np.ndarray:
+  """Target height offsets (lift_steps,) of the lift phase: smooth-step from ~0 to lift_height.
+  NumPy only, so that the C MuJoCo trial (and its worker processes) need not import JAX."""
+  u = np.arange(1, lift_steps + 1, dtype=np.float64) / lift_steps
+  return (lift_height * u * u * (3.0 - 2.0 * u)).astype(np.float32)

@@ -19,8 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from dggn_jax.sim.model import PARK_POS, TrialModel
-from dggn_jax.sim.trial import lift_profile
+from dggn_jax.sim.model import PARK_POS, TrialModel, lift_profile
 
 RESULT_FIELDS = ("success", "valid", "in_collision", "held", "object_rise")
 

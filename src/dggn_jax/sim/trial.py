@@ -37,7 +37,7 @@ from dggn_jax.mjx_import import mjx
 
 from dggn_jax.geometry import _check_shape, euler_to_quat
 from dggn_jax.sim.collide import merged_collisions, rounded_hulls
-from dggn_jax.sim.model import PARK_POS, TrialModel
+from dggn_jax.sim.model import PARK_POS, TrialModel, lift_profile
 
 
 @struct.dataclass
@@ -136,12 +136,6 @@ def make_mjx_trial(tm: TrialModel, merged: bool = True) -> MjxTrial:
       lift_steps=int(s.lift_steps), hold_steps=int(s.hold_steps), lift_height=float(s.lift_height),
       min_object_rise=float(s.min_object_rise), collision_depth=float(s.collision_depth),
       max_speed=float(s.max_speed), merged=bool(merged), early_exit=bool(s.early_exit))
-
-
-def lift_profile(lift_steps: int, lift_height: float) -> np.ndarray:
-  """Target height offsets (lift_steps,) of the lift phase: smooth-step from ~0 to lift_height."""
-  u = np.arange(1, lift_steps + 1, dtype=np.float64) / lift_steps
-  return (lift_height * u * u * (3.0 - 2.0 * u)).astype(np.float32)
 
 
 def _contacts(d: mjx.Data):
