@@ -322,6 +322,34 @@ def test_planner_guided_by_the_score_succeeds_and_noise_does_not(name):
     np.testing.assert_array_equal(simulate(r.actions[:r.num_steps]), r.outcomes[:r.num_steps])
 
 
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+def test_skipping_succeeded_searches_changes_no_result_and_simulates_less(name):
+  """plan_eval.skip_succeeded: a frozen search's pose is not simulated again; nothing else changes."""
+  from dggn_jax import plan_eval
+  p = PLANNERS[name]
+  seeds = failed_seeds(M, seed=17)
+  full = plan.run_searches(p, seeds, jax.random.key(3), smooth_score, simulate, max_steps=MAX_STEPS,
+                           stop_when_all_succeed=False)
+  asked = []
+
+  def execute(rows, actions):
+    asked.append(rows.copy())
+    assert actions.shape == (len(rows), 6)
+    return simulate(actions)
+
+  run = plan_eval.skip_succeeded(execute, M)
+  skip = plan.run_searches(p, seeds, jax.random.key(3), smooth_score, run, max_steps=MAX_STEPS,
+                           stop_when_all_succeed=False)
+  assert full.success.mean() >= MIN_SUCCESS
+  for field in ("success", "first_success_step", "outcomes", "actions"):
+    np.testing.assert_array_equal(getattr(skip, field), getattr(full, field))
+  # Step t simulates exactly the searches that had not succeeded before it.
+  for t, rows in enumerate(asked):
+    before = (full.first_success_step >= 0) & (full.first_success_step < t)
+    np.testing.assert_array_equal(rows, np.flatnonzero(~before))
+  assert run.grasps == sum(len(r) for r in asked) < MAX_STEPS * M
+
+
 def test_driver_calls_the_simulator_once_per_step_with_all_rows():
   p = PLANNERS["random_directions"]
   calls, score_rows = [], []

@@ -77,6 +77,41 @@ def test_grouped_prediction_equals_repeated_rows(geometry, pregrasp):
   np.testing.assert_allclose(np.asarray(grouped).ravel(), np.asarray(flat), rtol=1e-4, atol=1e-5)
 
 
+def _tiny_model(pregrasp="gripper"):
+  cfg = ModelConfig(use_geometry=True, image_size=32, identity_dim=16, shape_widths=(8, 8),
+                    decoder_widths=(8, 8, 4), state_widths=(8, 8), state_dim=16, local_widths=(8,),
+                    local_dim=8, hidden_dim=16, num_samples=8, pregrasp=pregrasp)
+  return build(cfg)
+
+
+SCORE_RTOL, SCORE_ATOL = 1e-4, 1e-5  # float32 logits of one network at two batch shapes
+
+
+def test_score_fn_in_small_calls_equals_one_call():
+  """Scoring a step's candidates in calls of `batch` (the last one padded) changes no number."""
+  from dggn_jax.train.steps import SceneViews
+  graphdef, params = _tiny_model()
+  rng = np.random.default_rng(0)
+  s_, v_ = 3, 2
+  view = np.tile(np.eye(4, dtype=np.float32), (s_, v_, 1, 1))
+  view[..., 2, 3] = -0.4
+  views = SceneViews(rgb=rng.integers(0, 255, (s_, v_, 32, 32, 3), np.uint8),
+                     depth=rng.uniform(0.2, 0.8, (s_, v_, 32, 32)).astype(np.float32),
+                     mask=np.ones((s_, v_, 32, 32), np.uint8), view=view,
+                     projection=np.tile(np.asarray(geometry_lib.perspective(1.0, 1.0, 0.1, 0.8)), (s_, v_, 1, 1)),
+                     near=0.1, far=0.8)
+  m, k = 7, 5
+  searches = plan_eval.Searches(scene=rng.integers(0, s_, m), view=rng.integers(0, v_, m),
+                                seed=np.zeros(m, int), initial_action=np.zeros((m, 6)))
+  cands = np.concatenate([rng.normal(0, 0.05, (m * k, 3)) + [0, 0, 0.1], rng.normal(0, 0.3, (m * k, 3))], -1)
+  one = plan_eval.make_score_fn(graphdef, params, views, searches, k, batch=m * k)(cands)
+  small = plan_eval.make_score_fn(graphdef, params, views, searches, k, batch=2 * k)(cands)  # 4 calls, 1 padded
+  tiny = plan_eval.make_score_fn(graphdef, params, views, searches, k, batch=1)(cands)  # 1 search a call
+  assert one.shape == (m * k,)
+  np.testing.assert_allclose(small, one, rtol=SCORE_RTOL, atol=SCORE_ATOL)
+  np.testing.assert_allclose(tiny, one, rtol=SCORE_RTOL, atol=SCORE_ATOL)
+
+
 def test_report_tables_bold_the_better_model():
   outcome = {"dggn": {"15.0": {"mug": 80.0, "all": 70.0}}, "baseline": {"15.0": {"mug": 60.0, "all": 75.0}}}
   md = report.outcome_markdown(outcome, [15.0], "Table I")

@@ -53,6 +53,25 @@ def grouped_logits_fn(graphdef):
       graphdef, p, "predict_grouped", rgbd, view, actions, proj))
 
 
+def grouped_logits(graphdef, params, observe, actions: np.ndarray, batch: int = 256) -> np.ndarray:
+  """Logits (M, K) of K actions for each of M observations, ``batch`` actions per network call.
+
+  observe(rows (m,)) -> (rgbd (m, H, W, 4), view (m, 4, 4), projection (m, 4, 4)) of those rows;
+  actions: (M, K, 6). Calls of max(1, batch // K) observations, the last one padded (one compiled
+  shape), bound the memory: one call on all of a planning step's candidates (868 searches x 64 CEM
+  candidates, each with its own pre-grasp image) asked XLA for 44 GB on the H200 (2026-12-21).
+  """
+  m_total, k = actions.shape[:2]
+  m = max(1, min(m_total, batch // k))
+  fn = grouped_logits_fn(graphdef)
+  out = np.zeros((m_total, k), np.float32)
+  for idx in _batches(m_total, m):
+    rows = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
+    rgbd, view, proj = observe(rows)
+    out[idx] = np.asarray(fn(params, rgbd, view, jnp.asarray(actions[rows]), proj))[:len(idx)]
+  return out
+
+
 def category_percent(values: np.ndarray, categories: np.ndarray) -> dict:
   """{category: 100 * mean of values over its rows, ..., "all": 100 * mean} (categories present)."""
   values, categories = np.asarray(values, np.float64), np.asarray(categories)
@@ -103,15 +122,13 @@ def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
   slot[order] = np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)
   actions = np.zeros((len(used), k, 6), np.float32)
   actions[inverse, slot] = np.asarray(grasps.action, np.float32)
-  m = max(1, min(len(used), batch // k))
-  fn = grouped_logits_fn(graphdef)
-  out = np.zeros((len(used), k), np.float32)
-  for idx in _batches(len(used), m):
-    rows = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
+
+  def observe(rows):
     s = used[rows]
     rgbd = preprocess_rgbd(views.rgb[s, view], views.depth[s, view], views.near, views.far)
-    out[idx] = np.asarray(fn(params, rgbd, views.view[s, view], jnp.asarray(actions[rows]),
-                             views.projection[s, view]))[:len(idx)]
+    return rgbd, views.view[s, view], views.projection[s, view]
+
+  out = grouped_logits(graphdef, params, observe, actions, batch)
   return out[inverse, slot]
 
 

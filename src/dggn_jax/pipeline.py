@@ -355,7 +355,7 @@ class Pipeline:
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])
-    tables, trajectories = {}, {}
+    tables, trajectories, timings = {}, {}, {}
     with executor:  # ends its C MuJoCo worker processes, if it started any
       for model in ("baseline", "dggn"):
         graphdef, _ = build(self.model_config(model), abstract=True)
@@ -363,22 +363,26 @@ class Pipeline:
         for name in cfg.planners:
           t0 = time.perf_counter()
           planner = plan_eval.make_planner(name, cfg)
-          res = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
-                                       max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed))
+          res, spent = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
+                                              max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed),
+                                              batch=self.recipe.evaluate.batch)
           row = plan_eval.success_table(res, searches, cats)
           row["seconds"] = round(time.perf_counter() - t0, 2)
+          timings.setdefault(name, {})[model] = spent
           tables.setdefault(name, {})[model] = row
           trajectories[f"{model}__{name}__actions"] = res.actions
           trajectories[f"{model}__{name}__outcomes"] = res.outcomes
           print(f"plan {model} {name}: {row['all']:.1f}% of {row['searches']} searches "
-                f"({row['seconds']:.0f} s)", flush=True)
+                f"({row['seconds']:.0f} s: scoring {spent['score_s']:.0f} s, simulating {spent['grasps']} "
+                f"poses {spent['execute_s']:.0f} s)", flush=True)
     for name, t in tables.items():
       t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
     from dggn_jax.io import atomic_write_npz
     atomic_write_npz(layout.trajectories_file(self.workdir), scene=searches.scene,
                      view=searches.view, seed=searches.seed, initial_action=searches.initial_action,
                      **trajectories)
-    atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene))})
+    atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene)),
+                             "timings": timings})
     return {name: {m: t[m]["all"] for m in ("baseline", "dggn")} for name, t in tables.items()}
 
   def stage_report(self) -> dict:

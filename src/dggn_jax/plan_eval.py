@@ -5,19 +5,19 @@ failed grasps of that seed (a different failed perturbation each), each seeing t
 different azimuth at one elevation. A search scores its candidates with an outcome network (the
 view's RGBD and the candidate action) and executes every step's pose in the labelling trial; it
 succeeds if any executed pose does within ``max_steps`` (paper: 10 directions, 20 steps, 8 repeats).
-All searches of all scenes run at once: one network call scores every candidate of a step, one
-simulator call executes every search's pose.
+All searches of all scenes run at once: each step scores every candidate in network calls of a
+fixed batch and executes, in one simulator call, the pose of every search yet to succeed.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 
-import jax.numpy as jnp
 import numpy as np
 
 from dggn_jax import plan
-from dggn_jax.evaluate import category_percent, grouped_logits_fn
+from dggn_jax.evaluate import category_percent, grouped_logits
 from dggn_jax.models import preprocess_rgbd
 from dggn_jax.objects.asset import NOT_CATEGORIES
 from dggn_jax.train.steps import SceneViews
@@ -76,24 +76,73 @@ def make_planner(name: str, cfg) -> plan.Planner:
   raise ValueError(f"unknown planner {name!r}; choose random_directions or cem")
 
 
-def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_candidates: int):
+def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_candidates: int,
+                  batch: int = 256):
   """score_fn (M * K, 6) -> (M * K,) logits for ``plan.run_searches``: search m's candidates scored
-  from its own view; the shape network runs once per search (``DGGN.predict_grouped``)."""
+  from its own view; the shape network runs once per search (``DGGN.predict_grouped``), in calls
+  of ``batch`` candidates (``evaluate.grouped_logits``)."""
   s, v = searches.scene, searches.view
-  rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)
-  view, proj = views.view[s, v], views.projection[s, v]
   m = len(s)
-  score = grouped_logits_fn(graphdef)
-  return lambda cands: score(params, rgbd, view, jnp.asarray(cands, jnp.float32).reshape(m, num_candidates, 6),
-                             proj).reshape(-1)
+
+  def observe(rows):
+    rgbd = preprocess_rgbd(views.rgb[s[rows], v[rows]], views.depth[s[rows], v[rows]], views.near, views.far)
+    return rgbd, views.view[s[rows], v[rows]], views.projection[s[rows], v[rows]]
+
+  return lambda cands: grouped_logits(graphdef, params, observe,
+                                      np.asarray(cands, np.float32).reshape(m, num_candidates, 6), batch).reshape(-1)
+
+
+class _Timed:
+  """A function that sums its wall time (``seconds``) and calls."""
+
+  def __init__(self, fn):
+    self.fn, self.seconds, self.calls = fn, 0.0, 0
+
+  def __call__(self, *args):
+    t0 = time.perf_counter()
+    try:
+      return self.fn(*args)
+    finally:
+      self.seconds += time.perf_counter() - t0
+      self.calls += 1
+
+
+def skip_succeeded(execute, m: int):
+  """An ``execute_fn`` for ``plan.run_searches`` that simulates only the searches yet to succeed.
+
+  execute(rows (n,), actions (n, 6)) -> (n,) successes of searches ``rows``. A search that has
+  succeeded is frozen and re-executes its successful pose (``run_searches``), whose outcome is
+  known: it is not simulated again. ``.grasps`` counts the poses simulated.
+  """
+  done = np.zeros(m, bool)
+
+  def run(actions):
+    ok = done.copy()
+    rows = np.flatnonzero(~done)
+    if len(rows):
+      ok[rows] = np.asarray(execute(rows, np.asarray(actions)[rows]), bool)
+    run.grasps += len(rows)
+    done[:] |= ok
+    return ok
+
+  run.grasps = 0
+  return run
 
 
 def run_planning(graphdef, params, views: SceneViews, searches: Searches, planner: plan.Planner,
-                 execute, *, max_steps: int, key) -> plan.PlanResult:
-  """Every search at once. execute(scene_index (M,), actions (M, 6)) -> (M,) bool successes."""
-  score = make_score_fn(graphdef, params, views, searches, planner.num_candidates)
-  return plan.run_searches(planner, searches.initial_action, key, score,
-                           lambda a: execute(searches.scene, a), max_steps=max_steps)
+                 execute, *, max_steps: int, key, batch: int = 256) -> tuple[plan.PlanResult, dict]:
+  """Every search at once. execute(scene_index (n,), actions (n, 6)) -> (n,) bool successes.
+
+  Returns the result and where the time went: ``score_s`` (network calls, compile included),
+  ``execute_s`` (simulator calls) and ``grasps`` (poses simulated; searches that have succeeded
+  are not simulated again).
+  """
+  score = _Timed(make_score_fn(graphdef, params, views, searches, planner.num_candidates, batch))
+  run = skip_succeeded(lambda rows, a: execute(searches.scene[rows], a), len(searches.scene))
+  timed_run = _Timed(run)
+  result = plan.run_searches(planner, searches.initial_action, key, score, timed_run, max_steps=max_steps)
+  return result, {"score_s": round(score.seconds, 2), "execute_s": round(timed_run.seconds, 2),
+                  "grasps": int(run.grasps), "steps": int(result.num_steps)}
 
 
 def success_table(result: plan.PlanResult, searches: Searches, scene_categories) -> dict:
