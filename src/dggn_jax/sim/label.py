@@ -17,11 +17,9 @@ import math
 import time
 import zlib
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
 from dggn_jax.data.schema import SCHEMA_VERSION, shard_name
@@ -33,8 +31,11 @@ from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import run_reference
 from dggn_jax.sim.seeds import POS_STD, ROT_STD, antipodal_seeds, balanced_selection, perturb
 from dggn_jax.sim.settings import BACKENDS, LABEL_SETTINGS, TrialSettings
-from dggn_jax.sim.multi import MultiSceneLabeller, group_by_structure
-from dggn_jax.sim.trial import TrialResult, make_mjx_trial, trial
+
+# JAX and MJX are imported where the MJX path uses them: the C MuJoCo labelling workers (spawned
+# processes) import this module, in 0.55 s without them instead of about 7 s with them (2 cores).
+if TYPE_CHECKING:
+  import jax
 
 Scene = tuple[str, ObjectAsset, ObjectPose]
 
@@ -98,6 +99,9 @@ def shard_seed(seed: int, scene_id: str) -> int:
 def _batched_trial(devices: tuple) -> tuple:
   """(jitted vmapped trial, batch sharding, replicated sharding) for a device tuple; one per device
   set, so every scene with same-sized collision meshes reuses the compiled program."""
+  import jax
+  from jax.sharding import Mesh, NamedSharding, PartitionSpec
+  from dggn_jax.sim.trial import trial
   mesh = Mesh(np.array(devices), ("data",))
   batch, replicated = NamedSharding(mesh, PartitionSpec("data")), NamedSharding(mesh, PartitionSpec())
   fn = jax.jit(jax.vmap(trial, in_axes=(None, 0)), in_shardings=(replicated, batch),
@@ -115,6 +119,8 @@ class BatchLabeller:
   """
 
   def __init__(self, mjx_trial, batch_size: int, devices: Sequence[jax.Device] | None = None):
+    import jax
+    from dggn_jax.sim.multi import MultiSceneLabeller
     devices = tuple(devices or jax.devices())
     if batch_size % len(devices):
       raise ValueError(f"batch_size {batch_size} must be a multiple of the {len(devices)} devices")
@@ -124,6 +130,8 @@ class BatchLabeller:
     self.mjx_trial = mjx_trial if self._staged else jax.device_put(mjx_trial, replicated)
 
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
+    import jax
+    from dggn_jax.sim.trial import TrialResult
     actions = np.asarray(actions, np.float32)
     if actions.ndim != 2 or actions.shape[1] != 6:
       raise ValueError(f"actions must be (N, 6), got {actions.shape}")
@@ -175,7 +183,11 @@ def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gr
     actions, seed_index = perturb(seeds, draws, rng, pos_std=job.pos_std, rot_std=job.rot_std)
   else:
     actions, seed_index = np.zeros((0, 6)), np.zeros(0, np.int32)
-  mt = jax.tree.map(np.asarray, make_mjx_trial(tm)) if with_mjx else None
+  mt = None
+  if with_mjx:
+    import jax
+    from dggn_jax.sim.trial import make_mjx_trial
+    mt = jax.tree.map(np.asarray, make_mjx_trial(tm))
   prep = _Prepared(str(scene_id), asset.metadata(), pose, tm.settled_pose, sseed, rng, seeds,
                    actions.astype(np.float32), seed_index.astype(np.int32), mt)
   return prep, tm
@@ -284,6 +296,7 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
     from dggn_jax.sim.warp import WarpLabeller
     run = WarpLabeller(tm, job.batch_size)
   else:
+    from dggn_jax.sim.trial import make_mjx_trial
     run = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)
   res = _simulate([prep], job, lambda idx, acts: [run(a) for a in acts])[0]
   return _finish(prep, res, settings, gripper, job, seed)
@@ -367,6 +380,8 @@ def _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, 
   as soon as it is done."""
   import multiprocessing as mp
   import os
+  import jax
+  from dggn_jax.sim.multi import MultiSceneLabeller, group_by_structure
   args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
   t0 = time.perf_counter()
   if procs > 1 and len(todo) >= POOL_MIN_SCENES:
