@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from dggn_jax import pipeline
+from dggn_jax import pipeline, report
 from dggn_jax.cli import main as dggn
 from dggn_jax.models import ModelConfig
 from dggn_jax.recipe import apply_override, builtin_recipes, changes_from_source, load_recipe, recipe_from_dict
@@ -357,6 +357,83 @@ def test_a_stage_record_adds_exactly_the_bookkeeping_keys_the_report_leaves_out(
   pipe._record("objects", 1.5, {"objects": 21})
   rec = json.loads((tmp_path / "w" / "stages.json").read_text())["objects"]
   assert set(rec) == {"objects", *pipeline.RECORD_KEYS}
+
+
+def _stub_stages(pipe, monkeypatch, events, fail=None, seconds=0.3):
+  """Every stage a stub that logs (stage, "start" / "end", thread name); ``fail``: that one raises.
+  A training stub stops early when the pipeline asks it to, as train_stage does."""
+  import threading
+  import time as time_lib
+
+  def make(name):
+    def stage():
+      events.append((name, "start", threading.current_thread().name))
+      t_end = time_lib.perf_counter() + (seconds * 6 if name == "train_shape" else seconds)
+      while time_lib.perf_counter() < t_end:
+        if name == fail:
+          raise RuntimeError(f"{name} broke")
+        if name.startswith("train_") and pipe._stop.is_set():
+          events.append((name, "stopped", threading.current_thread().name))
+          raise KeyboardInterrupt("stopped")
+        time_lib.sleep(0.01)
+      events.append((name, "end", threading.current_thread().name))
+      return {"stub": name}
+    return stage
+
+  for name in pipeline.STAGES:
+    monkeypatch.setattr(pipe, f"stage_{name}", make(name), raising=False)
+
+
+def test_the_shape_network_trains_beside_the_labelling_and_the_rest_waits_for_it(tmp_path, monkeypatch):
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False, overlap=True)
+  events = []
+  _stub_stages(pipe, monkeypatch, events)
+  times = pipe.run(pipeline.STAGES)
+  assert set(times) == set(pipeline.STAGES)
+  at = {(n, what): i for i, (n, what, _) in enumerate(events)}
+  thread = {n: t for n, what, t in events if what == "start"}
+  assert thread["train_shape"] != thread["label"] == thread["train_dggn"]
+  assert at["render", "end"] < at["train_shape", "start"] < at["label", "end"]  # beside the labelling
+  assert at["train_shape", "end"] < at["train_dggn", "start"]  # DGGN needs the shape network
+  assert at["eval_label", "end"] < at["train_shape", "end"]  # (the stub trains longer than both)
+  rec = json.loads((tmp_path / "w" / "stages.json").read_text())
+  assert rec["train_shape"]["beside"] == ["label", "eval_label"] and "beside" not in rec["label"]
+  md = report.times_markdown(rec)
+  assert "| train_shape (beside label, eval_label) |" in md and "exceeds the wall time" in md
+  # Without overlap (the default), one stage after the other in the main thread.
+  seq = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "s", progress=False)
+  events.clear()
+  _stub_stages(seq, monkeypatch, events, seconds=0.01)
+  seq.run(pipeline.STAGES)
+  assert [n for n, what, _ in events if what == "start"] == list(pipeline.STAGES)
+  assert len({t for _, _, t in events}) == 1
+
+
+@pytest.mark.parametrize("fail", ["label", "train_shape"])
+def test_a_failure_beside_the_shape_training_stops_it_and_is_raised(tmp_path, monkeypatch, fail):
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False, overlap=True)
+  events = []
+  _stub_stages(pipe, monkeypatch, events, fail=fail)
+  with pytest.raises(RuntimeError, match=f"{fail} broke"):
+    pipe.run(pipeline.STAGES)
+  names = {(n, what) for n, what, _ in events}
+  assert ("train_dggn", "start") not in names
+  rec = json.loads((tmp_path / "w" / "stages.json").read_text())
+  assert rec[fail]["calls"][-1]["completed"] is False
+  if fail == "label":  # the training beside it was asked to stop, checkpointed, and said so
+    assert ("train_shape", "stopped") in names and rec["train_shape"]["calls"][-1]["completed"] is False
+    assert ("eval_label", "start") not in names
+
+
+def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):
+  import jax
+  c = ['label.job.backend="mujoco"', 'eval_label.job.backend="mujoco"']
+  c_labels = load_recipe("quickstart", c)
+  mjx_labels = load_recipe("quickstart", c + ['label.job.backend="mjx"'])
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  assert pipeline.overlap_pays(c_labels) and not pipeline.overlap_pays(mjx_labels)
+  monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+  assert not pipeline.overlap_pays(c_labels)
 
 
 def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):

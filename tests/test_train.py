@@ -142,6 +142,13 @@ def test_time_budget_stops_checkpointed_and_resumes_to_the_same_state(tmp_path):
   assert not again["out_of_time"] and again["step"] == 3
   for a, b in zip(_leaves(again["params"]), _leaves(full["params"])):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  # Asked to stop (a pipeline stage training beside another that failed): the same checkpointed exit.
+  stopped = train_stage(train_worker.TINY, cfg, data, tmp_path / "stop", progress=False, should_stop=lambda: True)
+  assert stopped["out_of_time"] and stopped["step"] == 1
+  resumed = train_stage(train_worker.TINY, cfg, data, tmp_path / "stop", progress=False)
+  assert resumed["step"] == 3
+  for a, b in zip(_leaves(resumed["params"]), _leaves(full["params"])):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
   with pytest.raises(ValueError, match="time_budget_s must be positive"):
     TrainConfig(time_budget_s=0)
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -41,6 +42,20 @@ TRAIN_RUNS = {"train_shape": ("dggn", "shape"), "train_dggn": ("dggn", "outcome"
               "train_baseline": ("baseline", "outcome")}
 # What Pipeline._record adds to a stage's own info in stages.json: its times and where it finished.
 RECORD_KEYS = ("seconds", "finished", "calls", "seconds_all_calls", "host", "packages")
+# The stages the shape network's training does not depend on: with ``overlap`` it trains on the
+# accelerator while they label grasps on the CPU cores (C MuJoCo).
+BESIDE_SHAPE = ("label", "eval_label")
+JOIN_S = 8.0  # on an interrupt, how long to wait for a stage training beside it to checkpoint
+
+
+def overlap_pays(recipe: Recipe) -> bool:
+  """Whether training the shape network beside the labelling should save wall time: both label
+  sections run C MuJoCo (the CPU cores) and JAX has an accelerator. On a CPU-only machine the two
+  would share the cores, and MJX labelling would share the accelerator."""
+  if any(recipe.label_job(w).backend != "mujoco" for w in ("label", "eval_label")):
+    return False
+  import jax
+  return jax.default_backend() != "cpu"
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:
@@ -50,11 +65,17 @@ def objects_dir(recipe: Recipe, workdir: Path) -> Path:
 class Pipeline:
   """Runs stages of one recipe in one workdir, sharing what stages load (renders, parameters)."""
 
-  def __init__(self, recipe: Recipe, workdir: str | os.PathLike, progress: bool = True):
-    self.recipe, self.workdir, self.progress = recipe, Path(workdir), progress
+  def __init__(self, recipe: Recipe, workdir: str | os.PathLike, progress: bool = True,
+               overlap: bool = False):
+    """``overlap``: train the shape network (``train_shape``) in a thread while ``label`` and
+    ``eval_label`` run, which it does not need; worth it when they label on the CPU (C MuJoCo)
+    and training runs on an accelerator (``overlap_pays``)."""
+    self.recipe, self.workdir, self.progress, self.overlap = recipe, Path(workdir), progress, overlap
     self.workdir.mkdir(parents=True, exist_ok=True)
     self._stage_data = None
     self._test_data = None
+    self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
+    self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
     self._check_recipe()
 
   # ------------------------------------------------------------------------------------------------
@@ -91,6 +112,10 @@ class Pipeline:
     took several calls (a resumed run) shows what it cost in all (``seconds_all_calls``). A finished
     stage also records the machine and the packages it finished under (``host``, ``packages``),
     which the report compares with its own."""
+    with self._lock:
+      self._record_locked(stage, seconds, info, completed)
+
+  def _record_locked(self, stage: str, seconds: float, info: dict, completed: bool) -> None:
     path = layout.stages_file(self.workdir)
     rec = read_json(path) if path.exists() else {}
     now = time.strftime("%Y-%m-%d %H:%M:%S")
@@ -109,20 +134,65 @@ class Pipeline:
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
       raise ValueError(f"unknown stages {unknown}; the stages are {', '.join(STAGES)}")
-    times = {}
-    for i, stage in enumerate(s for s in STAGES if s in stages):
-      print(f"\n== [{i + 1}/{len(stages)}] {stage} ==", flush=True)
-      t0 = time.perf_counter()
-      try:
-        info = getattr(self, f"stage_{stage}")() or {}
-      except BaseException:  # killed (SIGTERM / Ctrl-C) or failed: keep what the call cost
-        self._record(stage, time.perf_counter() - t0, {}, completed=False)
-        raise
-      dt = time.perf_counter() - t0
-      self._record(stage, dt, info)
-      times[stage] = dt
-      print(f"== {stage}: {dt:.1f} s {json.dumps(info, default=str)[:300]}", flush=True)
+    order = [s for s in STAGES if s in stages]
+    times: dict = {}
+    beside = None  # (thread, outcome box) of train_shape while it runs beside the labelling
+    try:
+      for i, stage in enumerate(order):
+        if beside is not None and stage not in BESIDE_SHAPE:
+          times["train_shape"] = self._join(beside)
+          beside = None
+        if stage in times:  # train_shape, done beside the labelling
+          continue
+        if (beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order
+            and "train_shape" not in times):
+          label_stages = [s for s in order if s in BESIDE_SHAPE]
+          beside = self._start_beside("train_shape", order.index("train_shape"), len(order), label_stages)
+        times[stage] = self._run_stage(stage, i, len(order))
+      if beside is not None:
+        times["train_shape"] = self._join(beside)
+        beside = None
+    except BaseException:
+      if beside is not None:  # let it checkpoint; a daemon thread ends with the process anyway
+        self._stop.set()
+        beside[0].join(JOIN_S)
+      raise
     return times
+
+  def _run_stage(self, stage: str, i: int, n: int, beside: tuple = ()) -> float:
+    note = f" (beside {', '.join(beside)})" if beside else ""
+    print(f"\n== [{i + 1}/{n}] {stage}{note} ==", flush=True)
+    t0 = time.perf_counter()
+    try:
+      info = getattr(self, f"stage_{stage}")() or {}
+    except BaseException:  # killed (SIGTERM / Ctrl-C) or failed: keep what the call cost
+      self._record(stage, time.perf_counter() - t0, {}, completed=False)
+      raise
+    dt = time.perf_counter() - t0
+    self._record(stage, dt, dict(info, beside=list(beside)) if beside else info)
+    print(f"== {stage}{note}: {dt:.1f} s {json.dumps(info, default=str)[:300]}", flush=True)
+    return dt
+
+  def _start_beside(self, stage: str, i: int, n: int, beside: list) -> tuple:
+    box: dict = {}
+
+    def work():
+      try:
+        box["seconds"] = self._run_stage(stage, i, n, tuple(beside))
+      except BaseException as e:  # noqa: BLE001 - raised again in the main thread by _join
+        box["error"] = e
+
+    thread = threading.Thread(target=work, name=f"dggn-{stage}", daemon=True)
+    thread.start()
+    return thread, box
+
+  @staticmethod
+  def _join(beside: tuple) -> float:
+    thread, box = beside
+    thread.join()
+    if "error" in box:
+      raise box["error"]
+    return box["seconds"]
 
   # ------------------------------------------------------------------------------------------------
   def stage_objects(self) -> dict:
@@ -202,12 +272,19 @@ class Pipeline:
     ckpt.close()
     return step
 
-  def stage_data(self):
-    if self._stage_data is None:
-      from dggn_jax.train.datasets import load_stage_data
-      self._check_hand(balanced=False)
-      self._stage_data = load_stage_data(self.workdir, grasps=True)
-    return self._stage_data
+  def stage_data(self, grasps: bool = True):
+    """The train / val views (loaded once), with their grasps when ``grasps`` (the shape stage
+    needs none: it may run before the labels exist)."""
+    with self._lock:
+      from dggn_jax.train.datasets import add_grasps, load_stage_data
+      need_grasps = grasps and (self._stage_data is None or self._stage_data.train_grasps is None)
+      if need_grasps:  # before the renders load: labels of another hand are refused at once
+        self._check_hand(balanced=False)
+      if self._stage_data is None:
+        self._stage_data = load_stage_data(self.workdir, grasps=False)
+      if need_grasps:
+        self._stage_data = add_grasps(self._stage_data, self.workdir)
+      return self._stage_data
 
   def _check_hand(self, balanced: bool) -> None:
     """The shards of ``W/labels`` (``balanced``: ``W/labels_eval``) were labelled with the recipe's
@@ -227,9 +304,12 @@ class Pipeline:
     model, stage = TRAIN_RUNS[stage_name]
     cfg = self.recipe.training(model, stage)
     init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
-    out = train_stage(self.model_config(model), cfg, self.stage_data(), self.run_dir(model, stage),
-                      init_params=init, progress=self.progress)
+    out = train_stage(self.model_config(model), cfg, self.stage_data(grasps=stage == "outcome"),
+                      self.run_dir(model, stage), init_params=init, progress=self.progress,
+                      should_stop=self._stop.is_set)
     out.pop("params")
+    if self._stop.is_set():  # stopped because a stage beside it failed: not a finished call
+      raise KeyboardInterrupt(f"{stage_name} stopped at step {out['step']} (checkpointed)")
     return out
 
   def stage_train_shape(self) -> dict:
@@ -320,7 +400,7 @@ class Pipeline:
     shape_params = self.params("dggn", "shape")
     shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
                                             self.voxels([s.scene_id for s in scenes]), view_ids)}
-    data = self.stage_data()
+    data = self.stage_data(grasps=False)
     tv = [s for s in load_scenes(layout.scenes_file(self.workdir)) if s.split in ("train", "val")]
     train_idx = np.asarray(data.train_scenes)
     shape["train"] = evaluate.shape_quality(

@@ -41,13 +41,15 @@ def _terminated(signum, frame):
   raise KeyboardInterrupt(f"signal {signum}")
 
 
-def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cache=True) -> int:
-  from dggn_jax.pipeline import STAGES, Pipeline
+def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cache=True,
+         overlap: str = "auto") -> int:
+  from dggn_jax.pipeline import STAGES, Pipeline, overlap_pays
   from dggn_jax.recipe import load_recipe
   recipe = load_recipe(recipe_name, overrides or ())
   stages = list(stages or STAGES)
   t0 = time.perf_counter()
-  pipe = Pipeline(recipe, workdir, progress=progress)  # checks the workdir before anything is written
+  beside = overlap == "on" or overlap == "auto" and overlap_pays(recipe)
+  pipe = Pipeline(recipe, workdir, progress=progress, overlap=beside)  # checks the workdir first
   if compile_cache:
     enable_compile_cache(layout.cache_dir(workdir))
   # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit
@@ -66,12 +68,12 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
 
 def _quickstart(args) -> int:
   return _run("quickstart", args.workdir, args.stages, not args.no_progress, args.set,
-              not args.no_compile_cache)
+              not args.no_compile_cache, args.overlap)
 
 
 def _reproduce(args) -> int:
   return _run(args.recipe, args.workdir, args.stages, not args.no_progress, args.set,
-              not args.no_compile_cache)
+              not args.no_compile_cache, args.overlap)
 
 
 def _stage(name):
@@ -106,6 +108,11 @@ def register(subparsers, name: str) -> None:
   if name in ("quickstart", "reproduce"):
     p.add_argument("--stages", nargs="+", choices=STAGES, metavar="STAGE",
                    help="run only these stages (in pipeline order): " + ", ".join(STAGES))
+    p.add_argument("--overlap", choices=("auto", "on", "off"), default="auto",
+                   help="train the shape network while label and eval_label run (it does not need "
+                   "their grasps); auto: on when both label with C MuJoCo (backend \"mujoco\": the CPU "
+                   "cores) and JAX has a GPU to train on; off on a CPU-only machine, where the two "
+                   "would share the cores")
   p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                  help="override a recipe setting (TOML value), e.g. --set shape.steps=100 "
                  "--set 'model.projector_impl=\"pallas\"'; repeatable")

@@ -108,22 +108,29 @@ def times_markdown(stages: dict) -> str:
       "| stage | last call (s) | all calls (s) | calls (interrupted) | finished |"
   lines = [head, "| --- | ---: | --- |" if not multi else "| --- | ---: | ---: | ---: | --- |"]
   total = total_all = 0.0
+  beside = []
   for name in names:
     rec = stages[name]
     last = rec.get("seconds")
     last_txt = "-" if last is None else f"{last:.1f}"
+    shown = name
+    if rec.get("beside"):
+      shown = f"{name} (beside {', '.join(rec['beside'])})"
+      beside.append(shown)
     if multi:
       calls = rec.get("calls", [])
       cut = sum(not c.get("completed", True) for c in calls)
       everything = rec.get("seconds_all_calls", last or 0.0)
-      lines.append(f"| {name} | {last_txt} | {everything:.1f} | {len(calls)} ({cut}) | {rec.get('finished', '')} |")
+      lines.append(f"| {shown} | {last_txt} | {everything:.1f} | {len(calls)} ({cut}) | {rec.get('finished', '')} |")
       total_all += everything
     else:
-      lines.append(f"| {name} | {last_txt} | {rec.get('finished', '')} |")
+      lines.append(f"| {shown} | {last_txt} | {rec.get('finished', '')} |")
     total += last or 0.0
   lines.append(f"| **total** | **{total:.1f}** | **{total_all:.1f}** | | |" if multi else
                f"| **total** | **{total:.1f}** | |")
-  return "\n".join(lines) + "\n"
+  note = (f"\n{'; '.join(beside)}: ran at the same time as those stages, so the total, which counts "
+          "every stage, exceeds the wall time.\n") if beside else ""
+  return "\n".join(lines) + "\n" + note
 
 
 # --------------------------------------------------------------------------------------------------

@@ -92,9 +92,14 @@ def load_stage_data(workdir: str | Path, *, grasps: bool = True) -> StageData:
   split = np.array([s.split for s in scenes])
   data = StageData(views=views, view_elevations=elevations, train_scenes=np.nonzero(split == "train")[0],
                    val_scenes=np.nonzero(split == "val")[0])
-  if grasps:
-    g = load_grasps(workdir, ids)
-    in_train = np.isin(np.asarray(g.scene), data.train_scenes)
-    pick = lambda m: Grasps(scene=g.scene[m], action=g.action[m], label=g.label[m])
-    data.train_grasps, data.val_grasps = pick(in_train), pick(~in_train)
+  return add_grasps(data, workdir) if grasps else data
+
+
+def add_grasps(data: StageData, workdir: str | Path) -> StageData:
+  """``data`` (loaded without grasps) with the train and validation grasps of its scenes."""
+  ids = [s.scene_id for s in _train_val_scenes(Path(workdir))]
+  g = load_grasps(workdir, ids)
+  in_train = np.isin(np.asarray(g.scene), data.train_scenes)
+  pick = lambda m: Grasps(scene=g.scene[m], action=g.action[m], label=g.label[m])
+  data.train_grasps, data.val_grasps = pick(in_train), pick(~in_train)
   return data

@@ -111,8 +111,11 @@ def _validate(evaluate, params, batches) -> dict:
 
 def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workdir: str | Path, *,
                 init_params: dict | None = None, resume: bool = True, progress: bool = True,
-                stop_after: int | None = None) -> dict:
+                stop_after: int | None = None, should_stop=None) -> dict:
   """Train one stage; returns the final validation metrics (and ``params`` under key "params").
+
+  ``should_stop``: a function polled at logged steps; when it returns True the run checkpoints and
+  returns as if its time budget were spent (a pipeline stops a stage that trains beside another).
 
   ``init_params``: parameters to start from (e.g. a pre-trained shape network, for stage 2).
   ``stop_after``: leave after this many steps of this call (for tests of resumption).
@@ -155,7 +158,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
              dynamic_ncols=True)
   t_last, n_last = time.perf_counter(), start
   deadline = None if cfg.time_budget_s is None else time.perf_counter() + float(cfg.time_budget_s)
-  out_of_time = False
+  out_of_time = late = False
   try:
     step = start
     while step < end:
@@ -170,7 +173,8 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
                               f"step {step}; the last good checkpoint (step {good}) is kept in "
                               f"{ckpt.directory}. Lower the learning rate or check the data.")
         now = time.perf_counter()
-        if deadline is not None and step < end and now > deadline:  # checked at logged steps only
+        late = deadline is not None and now > deadline
+        if step < end and (late or should_stop is not None and should_stop()):  # at logged steps only
           out_of_time, end, saving = True, step, True
         m.update(step=step, split="train", samples_per_s=(step - n_last) * cfg.batch_size / (now - t_last))
         t_last, n_last = now, step
@@ -192,6 +196,7 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   if not last_val:
     last_val = _validate(evaluate, state.params, val_batches)
   if out_of_time:
-    print(f"train {cfg.stage}: time budget of {cfg.time_budget_s:g} s reached at step {int(state.step)} "
-          f"of {cfg.steps}; a later call resumes from there", flush=True)
+    why = f"time budget of {cfg.time_budget_s:g} s reached" if late else "stopped"
+    print(f"train {cfg.stage}: {why} at step {int(state.step)} of {cfg.steps}; a later call resumes "
+          "from there", flush=True)
   return dict(last_val, step=int(state.step), params=state.params, out_of_time=out_of_time)
