@@ -418,11 +418,49 @@ def test_a_failure_beside_the_shape_training_stops_it_and_is_raised(tmp_path, mo
     pipe.run(pipeline.STAGES)
   names = {(n, what) for n, what, _ in events}
   assert ("train_dggn", "start") not in names
+  assert ("eval_label", "start") not in names  # a failure beside the labelling ends it at the next stage
   rec = json.loads((tmp_path / "w" / "stages.json").read_text())
   assert rec[fail]["calls"][-1]["completed"] is False
   if fail == "label":  # the training beside it was asked to stop, checkpointed, and said so
     assert ("train_shape", "stopped") in names and rec["train_shape"]["calls"][-1]["completed"] is False
-    assert ("eval_label", "start") not in names
+  # The same pipeline runs again normally: the stop request of the failed run is not left behind.
+  events.clear()
+  _stub_stages(pipe, monkeypatch, events, seconds=0.01)
+  pipe.run(["train_shape", "train_dggn"])
+  assert ("train_dggn", "end") in {(n, what) for n, what, _ in events}
+
+
+_STUCK = """
+import sys, time
+from dggn_jax import pipeline
+from dggn_jax.recipe import load_recipe
+pipeline.JOIN_S = 0.5
+pipe = pipeline.Pipeline(load_recipe("quickstart"), sys.argv[1], progress=False, overlap=True)
+def stuck():  # compiling: deaf to the stop request for longer than JOIN_S
+  time.sleep(30)
+def interrupted():
+  time.sleep(0.2)
+  raise KeyboardInterrupt("signal 15")
+for name in pipeline.STAGES:
+  setattr(pipe, f"stage_{name}", lambda: {})
+pipe.stage_train_shape, pipe.stage_label = stuck, interrupted
+pipe.run(pipeline.STAGES)
+"""
+
+
+def test_an_interrupt_leaves_at_once_when_the_training_beside_it_cannot_stop(tmp_path):
+  """Python aborts at exit with JAX at work in a thread: after JOIN_S the process leaves (130)."""
+  import subprocess
+  import sys
+  import time as time_lib
+  t0 = time_lib.perf_counter()
+  done = subprocess.run([sys.executable, "-c", _STUCK, str(tmp_path / "w")], capture_output=True, text=True,
+                        timeout=60)
+  assert done.returncode == 130, done.stderr[-2000:]
+  assert time_lib.perf_counter() - t0 < 25
+  assert "train_shape did not stop within 0.5 s" in done.stderr
+  rec = json.loads((tmp_path / "w" / "stages.json").read_text())
+  assert rec["label"]["calls"][-1]["completed"] is False
 
 
 def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):

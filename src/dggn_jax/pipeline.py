@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -136,28 +137,42 @@ class Pipeline:
       raise ValueError(f"unknown stages {unknown}; the stages are {', '.join(STAGES)}")
     order = [s for s in STAGES if s in stages]
     times: dict = {}
+    self._stop.clear()  # a run that failed earlier on this object left it set
     beside = None  # (thread, outcome box) of train_shape while it runs beside the labelling
     try:
       for i, stage in enumerate(order):
-        if beside is not None and stage not in BESIDE_SHAPE:
-          times["train_shape"] = self._join(beside)
+        if beside is not None and (stage not in BESIDE_SHAPE or "error" in beside[1]):
+          times["train_shape"] = self._join(beside)  # a failure beside is raised before the next stage
           beside = None
         if stage in times:  # train_shape, done beside the labelling
           continue
         if (beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order
             and "train_shape" not in times):
           label_stages = [s for s in order if s in BESIDE_SHAPE]
-          beside = self._start_beside("train_shape", order.index("train_shape"), len(order), label_stages)
+          beside = self._beside("train_shape", order.index("train_shape"), len(order), label_stages)
+          beside[0].start()  # after the assignment: an interrupt from here on finds the thread
         times[stage] = self._run_stage(stage, i, len(order))
       if beside is not None:
         times["train_shape"] = self._join(beside)
         beside = None
-    except BaseException:
-      if beside is not None:  # let it checkpoint; a daemon thread ends with the process anyway
-        self._stop.set()
-        beside[0].join(JOIN_S)
+    except BaseException as e:
+      if beside is not None:
+        self._stop_beside(beside[0], signal=isinstance(e, KeyboardInterrupt))
       raise
     return times
+
+  def _stop_beside(self, thread: threading.Thread, signal: bool) -> None:
+    """Asks the stage training beside a failed one to checkpoint and stop, and waits for it: until
+    it has (training polls at logged steps, so a compile or a checkpoint save in flight finishes
+    first), or for an interrupt (a SIGTERM from ``timeout -k`` is followed by a SIGKILL) ``JOIN_S``
+    seconds; then leaves at once, as a Python exit with JAX working in a thread aborts."""
+    self._stop.set()
+    thread.join(JOIN_S if signal else None)
+    if thread.is_alive():
+      print(f"\ntrain_shape did not stop within {JOIN_S:g} s (compiling or saving); leaving without it: "
+            "its last checkpoint is kept and a later call resumes from there", file=sys.stderr, flush=True)
+      sys.stdout.flush()
+      os._exit(130)
 
   def _run_stage(self, stage: str, i: int, n: int, beside: tuple = ()) -> float:
     note = f" (beside {', '.join(beside)})" if beside else ""
@@ -173,18 +188,20 @@ class Pipeline:
     print(f"== {stage}{note}: {dt:.1f} s {json.dumps(info, default=str)[:300]}", flush=True)
     return dt
 
-  def _start_beside(self, stage: str, i: int, n: int, beside: list) -> tuple:
+  def _beside(self, stage: str, i: int, n: int, beside: list) -> tuple:
+    """(thread, box): the thread (not started) runs ``stage``; the box gets its seconds or error."""
     box: dict = {}
 
     def work():
       try:
         box["seconds"] = self._run_stage(stage, i, n, tuple(beside))
       except BaseException as e:  # noqa: BLE001 - raised again in the main thread by _join
+        if not self._stop.is_set():  # said now, not only when the labelling beside it is done
+          print(f"\n{stage} (beside {', '.join(beside)}) failed: {type(e).__name__}: {e}",
+                file=sys.stderr, flush=True)
         box["error"] = e
 
-    thread = threading.Thread(target=work, name=f"dggn-{stage}", daemon=True)
-    thread.start()
-    return thread, box
+    return threading.Thread(target=work, name=f"dggn-{stage}", daemon=True), box
 
   @staticmethod
   def _join(beside: tuple) -> float:
@@ -308,7 +325,7 @@ class Pipeline:
                       self.run_dir(model, stage), init_params=init, progress=self.progress,
                       should_stop=self._stop.is_set)
     out.pop("params")
-    if self._stop.is_set():  # stopped because a stage beside it failed: not a finished call
+    if out["out_of_time"] and self._stop.is_set():  # stopped because a stage beside it failed
       raise KeyboardInterrupt(f"{stage_name} stopped at step {out['step']} (checkpointed)")
     return out
 

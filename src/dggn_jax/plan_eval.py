@@ -83,10 +83,9 @@ def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_c
   of ``batch`` candidates (``evaluate.grouped_logits``)."""
   s, v = searches.scene, searches.view
   m = len(s)
-
-  def observe(rows):
-    rgbd = preprocess_rgbd(views.rgb[s[rows], v[rows]], views.depth[s[rows], v[rows]], views.near, views.far)
-    return rgbd, views.view[s[rows], v[rows]], views.projection[s[rows], v[rows]]
+  rgbd = preprocess_rgbd(views.rgb[s, v], views.depth[s, v], views.near, views.far)  # once, not per step
+  view, proj = views.view[s, v], views.projection[s, v]
+  observe = lambda rows: (rgbd[rows], view[rows], proj[rows])
 
   return lambda cands: grouped_logits(graphdef, params, observe,
                                       np.asarray(cands, np.float32).reshape(m, num_candidates, 6), batch).reshape(-1)
