@@ -204,8 +204,8 @@ class Runner:
     self.state = jax.device_put(steps.init_state(params, tx), NamedSharding(mesh, P()))
     self.batch = batch
     self.info = {"params": parameter_count(params)}
-    sampler, inputs = loop.make_sampler(data, cfg, "train", batch)  # the training loop's own sampler
-    inputs = jax.device_put(dict(inputs, data=views), NamedSharding(mesh, P()))
+    sampler, inputs = loop.make_sampler(data, cfg, "train", batch, views)  # the training loop's own sampler
+    inputs = jax.device_put(inputs, NamedSharding(mesh, P()))
     self.key = jax.random.PRNGKey(cfg.seed)
     if premade:
       sample = jax.jit(sampler)

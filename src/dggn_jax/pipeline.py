@@ -146,8 +146,7 @@ class Pipeline:
           beside = None
         if stage in times:  # train_shape, done beside the labelling
           continue
-        if (beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order
-            and "train_shape" not in times):
+        if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
           label_stages = [s for s in order if s in BESIDE_SHAPE]
           beside = self._beside("train_shape", order.index("train_shape"), len(order), label_stages)
           beside[0].start()  # after the assignment: an interrupt from here on finds the thread

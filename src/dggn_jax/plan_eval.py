@@ -92,10 +92,10 @@ def make_score_fn(graphdef, params, views: SceneViews, searches: Searches, num_c
 
 
 class _Timed:
-  """A function that sums its wall time (``seconds``) and calls."""
+  """A function that sums its wall time (``seconds``)."""
 
   def __init__(self, fn):
-    self.fn, self.seconds, self.calls = fn, 0.0, 0
+    self.fn, self.seconds = fn, 0.0
 
   def __call__(self, *args):
     t0 = time.perf_counter()
@@ -103,7 +103,6 @@ class _Timed:
       return self.fn(*args)
     finally:
       self.seconds += time.perf_counter() - t0
-      self.calls += 1
 
 
 def skip_succeeded(execute, m: int):

@@ -54,8 +54,9 @@ def _allowed_views(data: StageData, cfg: TrainConfig) -> jax.Array:
   return jnp.asarray(idx, jnp.int32)
 
 
-def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
+def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int, views_data=None):
   """The on-device batch sampler of a split and its inputs: ``sample(key, inputs) -> batch``.
+  ``views_data``: the views to sample from, if already on the device (default ``data.views``).
 
   The scene, view and grasp arrays are the sampler's inputs (pass them to the jitted step as an
   argument), not constants it closes over: closed over, XLA embeds them in the program and, on the
@@ -71,14 +72,15 @@ def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int):
                        f"`dggn objects import ... --split {split}` adds some)")
     k = cfg.views_per_scene
     return (lambda key, d: steps.sample_shape_batch(key, d["data"], d["scenes"], d["views"], batch, k),
-            {"data": data.views, "scenes": scenes, "views": views})
+            {"data": data.views if views_data is None else views_data, "scenes": scenes, "views": views})
   grasps = data.train_grasps if split == "train" else data.val_grasps
   if grasps is None or grasps.label.shape[0] == 0:
     raise ValueError(f"no {split} grasps to {'train' if split == 'train' else 'validate'} the outcome network "
                      f"on: label the {split} scenes (`dggn label`), or the object set has no {split} objects")
   balanced = cfg.balanced_batches
   return (lambda key, d: steps.sample_outcome_batch(key, d["data"], d["grasps"], d["views"], batch, balanced),
-          {"data": data.views, "grasps": jax.tree.map(jnp.asarray, grasps), "views": views})
+          {"data": data.views if views_data is None else views_data,
+           "grasps": jax.tree.map(jnp.asarray, grasps), "views": views})
 
 
 # Keys that may change between a run and its resumption (a longer schedule, other logging).
@@ -143,12 +145,12 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
     state = jax.device_put(steps.init_state(params, tx), replicated)
   start = int(state.step)
   views_data = jax.device_put(data.views, replicated)  # once: both samplers' inputs share it
-  sample, inputs = make_sampler(data, cfg, "train", cfg.batch_size)
-  inputs = jax.device_put(dict(inputs, data=views_data), replicated)
+  sample, inputs = make_sampler(data, cfg, "train", cfg.batch_size, views_data)
+  inputs = jax.device_put(inputs, replicated)
   step_fn = steps.make_train_step(graphdef, model_cfg, cfg, tx, sample, mesh)
   evaluate = steps.make_eval_fn(graphdef, model_cfg, cfg)
-  val_sample, val_inputs = make_sampler(data, cfg, "val", cfg.batch_size)
-  val_sample, val_inputs = jax.jit(val_sample), jax.device_put(dict(val_inputs, data=views_data), replicated)
+  val_sample, val_inputs = make_sampler(data, cfg, "val", cfg.batch_size, views_data)
+  val_sample, val_inputs = jax.jit(val_sample), jax.device_put(val_inputs, replicated)
   val_batches = [val_sample(jax.random.PRNGKey(VAL_KEY + i), val_inputs) for i in range(VAL_BATCHES)]
   key = jax.random.PRNGKey(cfg.seed)
   log = open(workdir / "metrics.jsonl", "a")
