@@ -141,10 +141,13 @@ def test_scene_executor_on_c_mujoco_pool_equals_serial_trials(scenes):
   with SceneExecutor([("a", box(size=(0.05, 0.08, 0.12)), POSE),
                       ("b", box(size=(0.04, 0.06, 0.10), name="box2"), POSE)], SETTINGS,
                      backend="mujoco", processes=2) as ex:
+    assert ex.pool_startup_s is None
+    ex.start()  # in the background: the first call below waits for it
+    ex.start()  # (once)
     big = np.tile(actions, (2, 1))  # >= the pool's minimum rows
     np.testing.assert_array_equal(ex(np.tile(scene, 2), big), np.tile(ref[order], 2))
     np.testing.assert_array_equal(ex(scene[:5], actions[:5]), ref[order][:5])  # in-process
-    assert ex._pool is not None
+    assert ex._pool is not None and ex.pool_startup_s > 0
   assert ex._pool is None
 
 

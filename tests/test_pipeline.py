@@ -382,6 +382,7 @@ def _stub_stages(pipe, monkeypatch, events, fail=None, seconds=0.3):
 
   for name in pipeline.STAGES:
     monkeypatch.setattr(pipe, f"stage_{name}", make(name), raising=False)
+  monkeypatch.setattr(pipe, "_start_prebuild", lambda order: None)  # the stubs train no network
 
 
 def test_the_shape_network_trains_beside_the_labelling_and_the_rest_waits_for_it(tmp_path, monkeypatch):
@@ -443,6 +444,7 @@ def interrupted():
   raise KeyboardInterrupt("signal 15")
 for name in pipeline.STAGES:
   setattr(pipe, f"stage_{name}", lambda: {})
+pipe._start_prebuild = lambda order: None
 pipe.stage_train_shape, pipe.stage_label = stuck, interrupted
 pipe.run(pipeline.STAGES)
 """
@@ -461,6 +463,20 @@ def test_an_interrupt_leaves_at_once_when_the_training_beside_it_cannot_stop(tmp
   assert "train_shape did not stop within 0.5 s" in done.stderr
   rec = json.loads((tmp_path / "w" / "stages.json").read_text())
   assert rec["label"]["calls"][-1]["completed"] is False
+
+
+def test_networks_initialised_ahead_are_those_a_stage_would_build_and_handed_out_once(tmp_path):
+  from dggn_jax.models import build
+  import jax
+  pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path, progress=False, overlap=True)
+  pipe._start_prebuild(["objects", "train_baseline"])
+  graphdef, params = pipe._take_prebuilt("baseline", "outcome")
+  want_g, want = build(pipe.model_config("baseline"), pipe.recipe.training("baseline", "outcome").seed)
+  assert graphdef == want_g
+  for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(want), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert pipe._take_prebuilt("baseline", "outcome") is None  # once: training donates its buffers
+  assert pipe._take_prebuilt("dggn", "shape") is None  # not asked for
 
 
 def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):

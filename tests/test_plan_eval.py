@@ -153,4 +153,4 @@ def test_stage_times_add_up_over_resumed_and_interrupted_calls(tmp_path, monkeyp
   assert rec["seconds"] == 1.0 and rec["seconds_all_calls"] == 10.0 and rec["objects"] == 3
   assert [c["completed"] for c in rec["calls"]] == [False, True, True]
   md = report.times_markdown({"objects": rec, "render": {"seconds": 4.0}})
-  assert "| objects | 1.0 | 10.0 | 3 (1) |" in md and "**14.0**" in md
+  assert "| objects | 1.0 | - | 10.0 | 3 (1) |" in md and "**14.0**" in md

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dggn_jax import layout, versions
+from dggn_jax import compile_clock, layout, versions
 from dggn_jax.io import atomic_write_json, read_json
 from dggn_jax.recipe import Recipe
 
@@ -75,6 +75,10 @@ class Pipeline:
     self.workdir.mkdir(parents=True, exist_ok=True)
     self._stage_data = None
     self._test_data = None
+    self._params: dict = {}  # (model, stage) -> restored params; dropped when that stage trains
+    self._prebuilt: dict = {}  # (model, stage) -> its initial (graphdef, params), or the error
+    self._prebuilder: threading.Thread | None = None
+    self._prebuilt_s: dict = {}  # (model, stage) -> seconds its prebuild took (not in its stage's time)
     self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
     self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
     self._check_recipe()
@@ -137,7 +141,10 @@ class Pipeline:
       raise ValueError(f"unknown stages {unknown}; the stages are {', '.join(STAGES)}")
     order = [s for s in STAGES if s in stages]
     times: dict = {}
+    compile_clock.install()
     self._stop.clear()  # a run that failed earlier on this object left it set
+    if self.overlap:  # a GPU beside C MuJoCo workers: initialise the networks ahead, in a thread
+      self._start_prebuild(order)
     beside = None  # (thread, outcome box) of train_shape while it runs beside the labelling
     try:
       for i, stage in enumerate(order):
@@ -176,13 +183,16 @@ class Pipeline:
   def _run_stage(self, stage: str, i: int, n: int, beside: tuple = ()) -> float:
     note = f" (beside {', '.join(beside)})" if beside else ""
     print(f"\n== [{i + 1}/{n}] {stage}{note} ==", flush=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), compile_clock.seconds()
     try:
       info = getattr(self, f"stage_{stage}")() or {}
     except BaseException:  # killed (SIGTERM / Ctrl-C) or failed: keep what the call cost
       self._record(stage, time.perf_counter() - t0, {}, completed=False)
       raise
     dt = time.perf_counter() - t0
+    compiling = compile_clock.seconds() - c0  # this thread's JAX compilation within dt
+    if compiling > 0:
+      info = dict(info, compile_s=round(compiling, 2))
     self._record(stage, dt, dict(info, beside=list(beside)) if beside else info)
     print(f"== {stage}{note}: {dt:.1f} s {json.dumps(info, default=str)[:300]}", flush=True)
     return dt
@@ -271,12 +281,17 @@ class Pipeline:
     return layout.run_dir(self.workdir, model, stage)
 
   def params(self, model: str, stage: str):
+    """The trained parameters of a run, restored once per pipeline run (evaluation, planning and
+    the report's figures all ask; a restore costs seconds) and again after that stage trains."""
     from dggn_jax.train.checkpoint import has_config
     from dggn_jax.train.cli import load_params
     d = self.run_dir(model, stage)
     if not has_config(layout.checkpoints_dir(d)):
       raise FileNotFoundError(f"no trained {model} {stage} network in {d}; run the train_ stages first")
-    return load_params(d, self.model_config(model))
+    with self._lock:
+      if (model, stage) not in self._params:
+        self._params[model, stage] = load_params(d, self.model_config(model))
+      return self._params[model, stage]
 
   def checkpoint_step(self, model: str, stage: str) -> int | None:
     from dggn_jax.train.checkpoint import Checkpointer, has_config, load_config
@@ -319,14 +334,57 @@ class Pipeline:
     from dggn_jax.train.loop import train_stage
     model, stage = TRAIN_RUNS[stage_name]
     cfg = self.recipe.training(model, stage)
+    with self._lock:
+      self._params.pop((model, stage), None)  # its checkpoint is about to change
     init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
     out = train_stage(self.model_config(model), cfg, self.stage_data(grasps=stage == "outcome"),
                       self.run_dir(model, stage), init_params=init, progress=self.progress,
-                      should_stop=self._stop.is_set)
-    out.pop("params")
+                      should_stop=self._stop.is_set, initial=self._take_prebuilt(model, stage))
+    params = out.pop("params")
     if out["out_of_time"] and self._stop.is_set():  # stopped because a stage beside it failed
       raise KeyboardInterrupt(f"{stage_name} stopped at step {out['step']} (checkpointed)")
+    with self._lock:
+      self._params[model, stage] = params  # those of its last checkpoint: no restore to read them
+    if (model, stage) in self._prebuilt_s:
+      out["initialised_ahead_s"] = self._prebuilt_s.pop((model, stage))
     return out
+
+  def _start_prebuild(self, order: list[str]) -> None:
+    """Initialise the networks of the training stages in ``order`` that start afresh (no
+    checkpoint) in a thread, while the data stages run: their initialisers compile for 10-20 s a
+    network. ``_take_prebuilt`` hands each to its stage once."""
+    from dggn_jax.models import build
+    runs = [TRAIN_RUNS[s] for s in order if s in TRAIN_RUNS]
+    runs = [r for r in runs if self.checkpoint_step(*r) is None]
+    if not runs:
+      return
+
+    def work():
+      for model, stage in runs:
+        if self._stop.is_set():
+          return
+        t0 = time.perf_counter()
+        try:
+          built = build(self.model_config(model), self.recipe.training(model, stage).seed)
+        except Exception as e:  # noqa: BLE001 - the stage builds its own and reports what fails
+          built = e
+        self._prebuilt[model, stage] = (built, round(time.perf_counter() - t0, 2))
+
+    self._prebuilder = threading.Thread(target=work, name="dggn-prebuild", daemon=True)
+    self._prebuilder.start()
+
+  def _take_prebuilt(self, model: str, stage: str):
+    """The (graphdef, params) prebuilt for that run, waiting for it if under way; None if none."""
+    thread = self._prebuilder
+    if thread is None:
+      return None
+    while (model, stage) not in self._prebuilt and thread.is_alive():
+      thread.join(0.05)
+    built, seconds = self._prebuilt.pop((model, stage), (None, None))
+    if built is None or isinstance(built, Exception):
+      return None
+    self._prebuilt_s[model, stage] = seconds
+    return built
 
   def stage_train_shape(self) -> dict:
     return self._train("train_shape")
@@ -453,6 +511,7 @@ class Pipeline:
     cats = np.array([s.category for s in scenes])
     tables, trajectories, timings = {}, {}, {}
     with executor:  # ends its C MuJoCo worker processes, if it started any
+      executor.start()  # the workers start while the first scoring network compiles
       for model in ("baseline", "dggn"):
         graphdef, _ = build(self.model_config(model), abstract=True)
         params = self.params(model, "outcome")
@@ -471,6 +530,7 @@ class Pipeline:
           print(f"plan {model} {name}: {row['all']:.1f}% of {row['searches']} searches "
                 f"({row['seconds']:.0f} s: scoring {spent['score_s']:.0f} s, simulating {spent['grasps']} "
                 f"poses {spent['execute_s']:.0f} s)", flush=True)
+      timings["pool_startup_s"] = executor.pool_startup_s  # None: no worker processes
     for name, t in tables.items():
       t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
     from dggn_jax.io import atomic_write_npz

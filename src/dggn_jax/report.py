@@ -5,6 +5,7 @@ trajectories, accuracy / success charts, training curves). Everything is read fr
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from pathlib import Path
@@ -100,19 +101,23 @@ def provenance_markdown(stages: dict, host: str, packages: str) -> list[str]:
 
 
 def times_markdown(stages: dict) -> str:
-  """The stage time table: the last call's wall time, and where a stage took several calls
-  (a resumed run, or one cut by a time limit) the sum over all of them."""
+  """The stage time table: the last call's wall time and how much of it JAX spent compiling
+  (``compile_s``; absent in records older than it), and where a stage took several calls (a
+  resumed run, or one cut by a time limit) the sum over all of them."""
   names = _in_stage_order(stages)
   multi = any(len(stages[n].get("calls", [])) > 1 for n in names)
-  head = "| stage | wall time (s) | finished |" if not multi else \
-      "| stage | last call (s) | all calls (s) | calls (interrupted) | finished |"
-  lines = [head, "| --- | ---: | --- |" if not multi else "| --- | ---: | ---: | ---: | --- |"]
-  total = total_all = 0.0
+  head = "| stage | wall time (s) | of it compiling (s) | finished |" if not multi else \
+      "| stage | last call (s) | of it compiling (s) | all calls (s) | calls (interrupted) | finished |"
+  lines = [head, "| --- | ---: | ---: | --- |" if not multi else "| --- | ---: | ---: | ---: | ---: | --- |"]
+  total = total_all = total_compile = 0.0
   beside = []
   for name in names:
     rec = stages[name]
     last = rec.get("seconds")
     last_txt = "-" if last is None else f"{last:.1f}"
+    compiling = rec.get("compile_s") if last is not None else None
+    compile_txt = "-" if compiling is None else f"{compiling:.1f}"
+    total_compile += compiling or 0.0
     shown = name
     if rec.get("beside"):
       shown = f"{name} (beside {', '.join(rec['beside'])})"
@@ -121,13 +126,14 @@ def times_markdown(stages: dict) -> str:
       calls = rec.get("calls", [])
       cut = sum(not c.get("completed", True) for c in calls)
       everything = rec.get("seconds_all_calls", last or 0.0)
-      lines.append(f"| {shown} | {last_txt} | {everything:.1f} | {len(calls)} ({cut}) | {rec.get('finished', '')} |")
+      lines.append(f"| {shown} | {last_txt} | {compile_txt} | {everything:.1f} | {len(calls)} ({cut}) | "
+                   f"{rec.get('finished', '')} |")
       total_all += everything
     else:
-      lines.append(f"| {shown} | {last_txt} | {rec.get('finished', '')} |")
+      lines.append(f"| {shown} | {last_txt} | {compile_txt} | {rec.get('finished', '')} |")
     total += last or 0.0
-  lines.append(f"| **total** | **{total:.1f}** | **{total_all:.1f}** | | |" if multi else
-               f"| **total** | **{total:.1f}** | |")
+  lines.append(f"| **total** | **{total:.1f}** | **{total_compile:.1f}** | **{total_all:.1f}** | | |" if multi else
+               f"| **total** | **{total:.1f}** | **{total_compile:.1f}** | |")
   note = (f"\n{'; '.join(beside)}: ran at the same time as those stages, so the total, which counts "
           "every stage, exceeds the wall time.\n") if beside else ""
   return "\n".join(lines) + "\n" + note
@@ -146,9 +152,19 @@ def _shape_fn(graphdef):
 
 
 def _render_grid(occ, view, projection, H, W, grid, samples):
-  cam = geometry.Camera(view=jnp.asarray(view), projection=jnp.asarray(projection), height=H, width=W)
-  out = projector.project(jnp.asarray(occ, jnp.float32), cam, grid, num_samples=samples, depth_mode="hard")
-  return np.asarray(out.depth), np.asarray(out.mask)
+  depth, mask = _project_grid(jnp.asarray(occ, jnp.float32), jnp.asarray(view), jnp.asarray(projection),
+                              H, W, grid, samples)
+  return np.asarray(depth), np.asarray(mask)
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5, 6))  # one program, not ~100 eager ones
+def _project_grid(occ, view, projection, H, W, grid, samples):
+  cam = geometry.Camera(view=view, projection=projection, height=H, width=W)
+  out = projector.project(occ, cam, grid, num_samples=samples, depth_mode="hard")
+  return out.depth, out.mask
+
+
+_draw_gripper = jax.jit(pregrasp.draw_gripper, static_argnames="gripper")
 
 
 def figure_shapes(pipe, scenes, views, shape_params, path: Path, max_scenes: int = 4) -> Path:
@@ -220,7 +236,7 @@ def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int =
     px = viz.project_points(np.asarray(views.view[s, v]), np.asarray(views.projection[s, v]), a[None, :3], H, W)
     img = np.asarray(views.rgb[s, v])
     if cfg.pregrasp == "gripper":  # what the state encoder saw: the gripper drawn in
-      drawn = pregrasp.draw_gripper(rgbd[0], views.view[s, v], views.projection[s, v], jnp.asarray(a),
+      drawn = _draw_gripper(rgbd[0], views.view[s, v], views.projection[s, v], jnp.asarray(a),
                                     gripper=cfg.hand)
       img = np.round((np.asarray(drawn[..., :3]) + 0.5) * 255.0).astype(np.uint8)
     scene_img = viz.draw_trajectory(img, px, np.array([labels[g]]), scale=1)

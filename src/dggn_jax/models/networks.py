@@ -25,6 +25,7 @@ inside jitted functions, so training, CEM and checkpoints see plain pytrees.
 
 from __future__ import annotations
 
+import json
 import math
 
 import jax
@@ -224,10 +225,19 @@ def build(cfg: ModelConfig, seed: int = 0, abstract: bool = False):
 
   ``abstract``: the params as shapes and dtypes only (``jax.ShapeDtypeStruct``), for a caller that
   needs the graphdef or a checkpoint's restore target. It skips the initialisers, whose ~100
-  small programs cost 15-25 s of compilation on a CPU in every new process.
+  small programs cost 15-25 s of compilation on a CPU in every new process. The abstract pair is
+  made once per (config, seed) and shared by every later call: read it, do not change it.
   """
   make = lambda: DGGN(cfg, rngs=nnx.Rngs(seed))
-  return nnx.split(nnx.eval_shape(make) if abstract else make())
+  if not abstract:
+    return nnx.split(make())
+  key = (json.dumps(cfg.to_dict(), sort_keys=True, default=str), int(seed))
+  if key not in _ABSTRACT:  # tracing the constructor takes seconds; evaluation, planning, the
+    _ABSTRACT[key] = nnx.split(nnx.eval_shape(make))  # report and every restore ask again
+  return _ABSTRACT[key]
+
+
+_ABSTRACT: dict[tuple, tuple] = {}  # build(..., abstract=True) per (config, seed): shapes only, immutable
 
 
 def parameter_count(params) -> int:

@@ -12,6 +12,7 @@ executor, so a planner's step after step pays the workers' start-up once; ``clos
 
 from __future__ import annotations
 
+import threading
 from typing import Sequence
 
 import numpy as np
@@ -45,11 +46,30 @@ class SceneExecutor:
     self._labeller = None
     self._warp: dict = {}  # scene index -> WarpLabeller
     self._pool: ReferencePool | None = None
+    self._starter: threading.Thread | None = None
+
+  def start(self) -> None:
+    """Start the C MuJoCo worker processes in the background, so that their start-up (seconds:
+    every worker imports MuJoCo and unpickles every scene's model) overlaps the caller's work, e.g.
+    compiling the network that scores a planner's first candidates. No-op for the other backends
+    or with ``processes=1``."""
+    if self.backend == "mujoco" and self.processes != 1 and self._pool is None and self._starter is None:
+      self._starter = threading.Thread(target=self._reference_pool, name="dggn-pool-start", daemon=True)
+      self._starter.start()
 
   def _reference_pool(self) -> ReferencePool:
+    starter = self._starter
+    if starter is not None and starter is not threading.current_thread():
+      starter.join()  # the pool it started (or nothing, if it failed: then start one here)
+      self._starter = None
     if self._pool is None:
       self._pool = ReferencePool(self.models, self.processes or None)
     return self._pool
+
+  @property
+  def pool_startup_s(self) -> float | None:
+    """Seconds the worker pool took to start (None before it has)."""
+    return None if self._pool is None else round(self._pool.startup_s, 2)
 
   def _pooled(self, n: int) -> bool:
     """C MuJoCo: whether ``n`` grasps go to the worker pool rather than run in-process."""
@@ -57,6 +77,9 @@ class SceneExecutor:
 
   def close(self) -> None:
     """End the C MuJoCo worker processes, if any were started."""
+    if self._starter is not None:
+      self._starter.join()
+      self._starter = None
     if self._pool is not None:
       self._pool.close()
       self._pool = None

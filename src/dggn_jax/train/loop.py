@@ -113,7 +113,7 @@ def _validate(evaluate, params, batches) -> dict:
 
 def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workdir: str | Path, *,
                 init_params: dict | None = None, resume: bool = True, progress: bool = True,
-                stop_after: int | None = None, should_stop=None) -> dict:
+                stop_after: int | None = None, should_stop=None, initial: tuple | None = None) -> dict:
   """Train one stage; returns the final validation metrics (and ``params`` under key "params").
 
   ``should_stop``: a function polled at logged steps; when it returns True the run checkpoints and
@@ -121,6 +121,8 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
 
   ``init_params``: parameters to start from (e.g. a pre-trained shape network, for stage 2).
   ``stop_after``: leave after this many steps of this call (for tests of resumption).
+  ``initial``: ``build(model_cfg, cfg.seed)`` made ahead (its ~75 initialiser programs compile for
+  10-20 s; a pipeline builds them while earlier stages run); used unless the run resumes.
   """
   workdir = Path(workdir)
   workdir.mkdir(parents=True, exist_ok=True)
@@ -134,9 +136,11 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   ckpt = Checkpointer(layout.checkpoints_dir(workdir), {"model": keyed.to_dict(), "train": _identity(cfg)})
   resuming = resume and ckpt.latest_step() is not None
   # a resumed run restores every parameter: it needs their shapes, not an initialisation
-  graphdef, params = build(model_cfg, cfg.seed, abstract=resuming)
+  graphdef, params = initial if initial is not None and not resuming else \
+      build(model_cfg, cfg.seed, abstract=resuming)
   if init_params is not None and not resuming:
-    params = jax.tree.map(lambda a, b: jnp.asarray(b, a.dtype), params, init_params)
+    # copies: the train step donates its state, and the caller keeps using init_params
+    params = jax.tree.map(lambda a, b: jnp.array(b, a.dtype, copy=True), params, init_params)
   tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
   replicated = NamedSharding(mesh, P())
   if resuming:
