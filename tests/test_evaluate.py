@@ -82,3 +82,45 @@ def test_binomial_standard_error_in_points():
   from dggn_jax.evaluate import se_points
   assert se_points(400) == 2.5 and se_points(300, 0.75) == 2.5  # 100 sqrt(p (1 - p) / n)
   assert se_points(0) == 50.0  # no grasps: the widest error, not a division by zero
+
+
+def test_a_precompiled_scoring_program_is_loaded_not_compiled(setup, tmp_path):
+  """precompile_grouped from parameter shapes (with the sharding trained parameters have) puts the
+  program grouped_logits will call into the persistent cache: the call then compiles nothing."""
+  import jax
+  from jax._src import compilation_cache
+  from jax.sharding import NamedSharding, PartitionSpec
+  from dggn_jax import compile_clock
+  from dggn_jax.train.steps import data_mesh
+  data, graphdef, params, _, _ = setup
+  rep = NamedSharding(data_mesh(), PartitionSpec())
+  params = jax.device_put(params, rep)  # as training leaves them
+  abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), params)
+  views = data.views
+  m, k = 3, 5
+  actions = np.random.default_rng(0).normal(0, 0.05, (m, k, 6)).astype(np.float32)
+  observe = lambda rows: (preprocess_rgbd(views.rgb[rows, 0], views.depth[rows, 0], views.near, views.far),
+                          views.view[rows, 0], views.projection[rows, 0])
+  saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+  compilation_cache.reset_cache()
+  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+  try:
+    compile_clock.install()
+    evaluate._JITTED.clear()  # no program of this model in memory: the call must look in the cache
+    b0 = compile_clock.seconds(("backend",))
+    evaluate.precompile_grouped(graphdef, abstract, m, k, *views.depth.shape[-2:])
+    ahead = compile_clock.seconds(("backend",)) - b0
+    assert evaluate.call_rows(m, k, m * k) == m
+    jax.block_until_ready(observe(np.arange(m)))  # its own small programs, compiled here
+    t0 = compile_clock.seconds(("backend",))
+    got = evaluate.grouped_logits(graphdef, params, observe, actions, batch=m * k)
+    # loaded from the cache: what XLA still compiles is a tiny staging program or two
+    assert compile_clock.seconds(("backend",)) - t0 < 0.1 * ahead
+    want = np.asarray(apply(graphdef, params, "predict_grouped", *observe(np.arange(m))[:2], actions,
+                            observe(np.arange(m))[2]))
+    np.testing.assert_allclose(got, want, atol=1e-5)
+  finally:
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", saved[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])

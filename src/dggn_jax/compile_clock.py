@@ -16,19 +16,20 @@ from __future__ import annotations
 import threading
 from collections import defaultdict
 
-EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
-          "/jax/core/compile/jaxpr_to_mlir_module_duration",
-          "/jax/core/compile/backend_compile_duration")
+EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+          "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+          "/jax/core/compile/backend_compile_duration": "backend"}  # XLA's own compile
 
 _lock = threading.Lock()
-_by_thread: dict[int, float] = defaultdict(float)
+_by_thread: dict[tuple[int, str], float] = defaultdict(float)
 _installed = False
 
 
 def _listen(event: str, duration: float, **_) -> None:
-  if event in EVENTS:
+  kind = EVENTS.get(event)
+  if kind is not None:
     with _lock:
-      _by_thread[threading.get_ident()] += float(duration)
+      _by_thread[threading.get_ident(), kind] += float(duration)
 
 
 def install() -> None:
@@ -42,7 +43,10 @@ def install() -> None:
     _installed = True
 
 
-def seconds() -> float:
-  """Compilation seconds of the calling thread since ``install()`` (0 before it)."""
+def seconds(kinds=("trace", "lower", "backend")) -> float:
+  """Compilation seconds of the calling thread since ``install()`` (0 before it): tracing,
+  lowering and XLA's compile, or the ``kinds`` named (``("backend",)``: XLA's alone, which a
+  program loaded from the persistent cache does not pay)."""
+  me = threading.get_ident()
   with _lock:
-    return _by_thread.get(threading.get_ident(), 0.0)
+    return sum(_by_thread.get((me, k), 0.0) for k in kinds)

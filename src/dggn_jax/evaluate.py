@@ -62,7 +62,7 @@ def grouped_logits(graphdef, params, observe, actions: np.ndarray, batch: int = 
   candidates, each with its own pre-grasp image) asked XLA for 44 GB on the H200 (2026-12-21).
   """
   m_total, k = actions.shape[:2]
-  m = max(1, min(m_total, batch // k))
+  m = call_rows(m_total, k, batch)
   fn = grouped_logits_fn(graphdef)
   out = np.zeros((m_total, k), np.float32)
   for idx in _batches(m_total, m):
@@ -70,6 +70,23 @@ def grouped_logits(graphdef, params, observe, actions: np.ndarray, batch: int = 
     rgbd, view, proj = observe(rows)
     out[idx] = np.asarray(fn(params, rgbd, view, jnp.asarray(actions[rows]), proj))[:len(idx)]
   return out
+
+
+def call_rows(m_total: int, k: int, batch: int) -> int:
+  """Observations per network call of ``grouped_logits`` on M x K actions: the compiled shape."""
+  return max(1, min(m_total, batch // k))
+
+
+def precompile_grouped(graphdef, params, m: int, k: int, height: int, width: int) -> None:
+  """Compile the program ``grouped_logits`` calls for m observations x k actions of height x width
+  views, without running it: with JAX's persistent compilation cache on, a later call loads it.
+
+  params: the parameters or their ``jax.ShapeDtypeStruct``s, which must carry the sharding the
+  real ones will have (it is part of the program).
+  """
+  f32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.float32)
+  grouped_logits_fn(graphdef).lower(params, f32(m, height, width, 4), f32(m, 4, 4), f32(m, k, 6),
+                                    f32(m, 4, 4)).compile()
 
 
 def category_percent(values: np.ndarray, categories: np.ndarray) -> dict:

@@ -79,6 +79,9 @@ class Pipeline:
     self._prebuilt: dict = {}  # (model, stage) -> its initial (graphdef, params), or the error
     self._prebuilder: threading.Thread | None = None
     self._prebuilt_s: dict = {}  # (model, stage) -> seconds its prebuild took (not in its stage's time)
+    self._precompiler: threading.Thread | None = None
+    self._precompiled: dict | None = None  # what the precompiling thread did
+    self._order: list[str] = []  # the stages of the current run
     self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
     self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
     self._check_recipe()
@@ -142,6 +145,7 @@ class Pipeline:
     order = [s for s in STAGES if s in stages]
     times: dict = {}
     compile_clock.install()
+    self._order = order
     self._stop.clear()  # a run that failed earlier on this object left it set
     if self.overlap:  # a GPU beside C MuJoCo workers: initialise the networks ahead, in a thread
       self._start_prebuild(order)
@@ -153,6 +157,8 @@ class Pipeline:
           beside = None
         if stage in times:  # train_shape, done beside the labelling
           continue
+        if self.overlap and stage in ("train_dggn", "train_baseline") and {"evaluate", "plan"} & set(order):
+          self._start_precompile()  # while the outcome networks train (once; a cached program loads)
         if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
           label_stages = [s for s in order if s in BESIDE_SHAPE]
           beside = self._beside("train_shape", order.index("train_shape"), len(order), label_stages)
@@ -399,6 +405,10 @@ class Pipeline:
   def test_data(self):
     """The test scenes, their views and balanced evaluation grasps; loaded once per pipeline run
     (evaluate, plan and report all read them)."""
+    with self._lock:  # the precompiling thread asks too
+      return self._test_data_locked()
+
+  def _test_data_locked(self):
     if self._test_data is None:
       from dggn_jax.scenes import load_scenes
       from dggn_jax.train.datasets import load_grasps, load_renders
@@ -408,6 +418,76 @@ class Pipeline:
       views, _ = load_renders(self.workdir, ids)
       self._test_data = (scenes, views, load_grasps(self.workdir, ids, balanced=True))
     return self._test_data
+
+  def _searches(self):
+    """The planning searches of the recipe's [plan] over the test scenes' balanced sets."""
+    from dggn_jax import plan_eval
+    from dggn_jax.data.shards import read_shard
+    cfg = self.recipe.plan
+    scenes, _, _ = self.test_data()
+    shards = [read_shard(layout.shard_file(self.workdir, s.scene_id, balanced=True))[0] for s in scenes]
+    return plan_eval.make_searches(shards, self.view_angles(scenes[0].scene_id), repeats=cfg.repeats,
+                                   elevation=cfg.elevation, max_seeds_per_scene=cfg.max_seeds_per_scene,
+                                   seed=cfg.seed)
+
+  def scoring_calls(self) -> list[tuple[int, int]]:
+    """The (observations, actions) shapes of the network calls evaluate and plan make
+    (``evaluate.grouped_logits`` at the recipe's [evaluate] batch): one compiled program each."""
+    from dggn_jax import evaluate, plan_eval
+    _, _, grasps = self.test_data()
+    batch = self.recipe.evaluate.batch
+    _, counts = np.unique(np.asarray(grasps.scene), return_counts=True)
+    shapes = []
+    if len(counts):  # evaluate: every grasp of a scene scored from one view (view_logits)
+      shapes.append((evaluate.call_rows(len(counts), int(counts.max()), batch), int(counts.max())))
+    if "plan" in self._order:
+      m = len(self._searches().scene)
+      for name in self.recipe.plan.planners:
+        k = plan_eval.make_planner(name, self.recipe.plan).num_candidates
+        shapes.append((evaluate.call_rows(m, k, batch), k))
+    return list(dict.fromkeys(shapes))
+
+  def _start_precompile(self) -> None:
+    """Compile evaluate's and plan's scoring programs for both models in a thread, into JAX's
+    persistent compilation cache, while the outcome networks train (the GPU is busy, the host's
+    cores are not); evaluate waits for it, then loads them instead of compiling (on the H200 the
+    two stages compiled for 63 of their 107 s). Only with the persistent cache on."""
+    import jax
+    if not jax.config.jax_compilation_cache_dir or self._precompiler is not None:
+      return
+
+    def work():
+      from jax.sharding import NamedSharding, PartitionSpec
+      from dggn_jax import evaluate
+      from dggn_jax.models import build
+      from dggn_jax.train.steps import data_mesh
+      t0, c0 = time.perf_counter(), compile_clock.seconds()
+      try:
+        _, views, _ = self.test_data()
+        height, width = views.depth.shape[-2:]
+        calls = self.scoring_calls()
+        # the trained parameters are replicated over the data mesh: that sharding is in the program
+        rep = NamedSharding(data_mesh(), PartitionSpec())
+        for model in ("baseline", "dggn"):
+          graphdef, abstract = build(self.model_config(model), abstract=True)
+          abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
+          for m, k in calls:
+            if self._stop.is_set():
+              return
+            evaluate.precompile_grouped(graphdef, abstract, m, k, height, width)
+        self._precompiled = {"programs": 2 * len(calls), "seconds": round(time.perf_counter() - t0, 2),
+                             "compile_s": round(compile_clock.seconds() - c0, 2)}
+      except Exception as e:  # noqa: BLE001 - evaluate and plan then compile for themselves
+        self._precompiled = {"error": f"{type(e).__name__}: {e}"[:300]}
+
+    self._precompiler = threading.Thread(target=work, name="dggn-precompile", daemon=True)
+    self._precompiler.start()
+
+  def _wait_precompile(self) -> dict | None:
+    """Waits for the precompiling thread; what it did (None if it did not run)."""
+    if self._precompiler is not None:
+      self._precompiler.join()
+    return self._precompiled
 
   def view_angles(self, scene_id: str) -> np.ndarray:
     with np.load(layout.render_file(self.workdir, scene_id)) as z:
@@ -441,6 +521,7 @@ class Pipeline:
     if (hit := self._cached(path, fp)) is not None:
       return {"cached": True, "dggn_all": _all(hit["outcome"]["dggn"])}
     cfg = self.recipe.evaluate
+    ahead = self._wait_precompile()
     scenes, views, grasps = self.test_data()
     if int(grasps.label.shape[0]) == 0:
       raise ValueError("the test scenes' balanced evaluation sets are empty: every seed was dropped "
@@ -460,7 +541,7 @@ class Pipeline:
               "eval_success_rate": float(np.mean(np.asarray(grasps.label)))}
     atomic_write_json(path, result)
     return {"dggn_all": _all(outcome["dggn"]), "baseline_all": _all(outcome["baseline"]),
-            "test_iou": shape["test"]["voxel_iou"]}
+            "test_iou": shape["test"]["voxel_iou"], **({"precompiled": ahead} if ahead else {})}
 
   def shape_quality(self) -> dict:
     """Single-view shape quality of the trained shape network on the test and training scenes
@@ -485,7 +566,6 @@ class Pipeline:
   def stage_plan(self) -> dict:
     import jax
     from dggn_jax import plan_eval
-    from dggn_jax.data.shards import read_shard
     from dggn_jax.models import build
     from dggn_jax.sim.cli import _workdir_scenes
     from dggn_jax.sim.executor import SceneExecutor
@@ -494,11 +574,9 @@ class Pipeline:
     if self._cached(path, fp) is not None:
       return {"cached": True}
     cfg = self.recipe.plan
+    self._wait_precompile()
     scenes, views, _ = self.test_data()
-    shards = [read_shard(layout.shard_file(self.workdir, s.scene_id, balanced=True))[0] for s in scenes]
-    searches = plan_eval.make_searches(shards, self.view_angles(scenes[0].scene_id), repeats=cfg.repeats,
-                                       elevation=cfg.elevation, max_seeds_per_scene=cfg.max_seeds_per_scene,
-                                       seed=cfg.seed)
+    searches = self._searches()
     used = sorted(set(searches.scene.tolist()))
     triples = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), ["test"])
     by_id = {t[0]: t for t in triples}
