@@ -309,6 +309,26 @@ def _toml(d: dict) -> str:
   return "\n".join(lines) + "\n"
 
 
+@pytest.mark.slow
+def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path):
+  """--overlap on (what a GPU beside C MuJoCo labels gets): the networks are initialised in a thread
+  during the data stages and handed to their stages; evaluate's scoring programs compile into the
+  persistent cache while the outcome networks train, and evaluate loads them."""
+  recipe = tmp_path / "tiny.toml"
+  recipe.write_text(_toml(TINY))
+  work = tmp_path / "w"
+  stages = ["objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
+            "evaluate"]
+  assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
+               "--overlap", "on", "--stages", *stages]) == 0
+  rec = json.loads((work / "stages.json").read_text())
+  assert rec["train_shape"]["beside"] == ["label", "eval_label"]
+  assert all(rec[s]["initialised_ahead_s"] >= 0 for s in ("train_shape", "train_dggn", "train_baseline"))
+  ahead = rec["evaluate"]["precompiled"]
+  assert "error" not in ahead and ahead["programs"] == 2  # one call shape, both models
+  assert rec["evaluate"].get("compile_s", 0.0) < ahead["compile_s"]  # loaded, not compiled again
+
+
 def test_report_says_why_a_category_is_not_in_the_tables():
   from dggn_jax.report import absent_categories_markdown
 
