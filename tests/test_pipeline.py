@@ -314,6 +314,10 @@ def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path)
   """--overlap on (what a GPU beside C MuJoCo labels gets): the networks are initialised in a thread
   during the data stages and handed to their stages; evaluate's scoring programs compile into the
   persistent cache while the outcome networks train, and evaluate loads them."""
+  import jax
+  from dggn_jax import evaluate
+  jax.clear_caches()  # programs an earlier test of this process compiled would hide what is measured
+  evaluate._JITTED.clear()
   recipe = tmp_path / "tiny.toml"
   recipe.write_text(_toml(TINY))
   work = tmp_path / "w"
@@ -326,6 +330,7 @@ def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path)
   assert all(rec[s]["initialised_ahead_s"] >= 0 for s in ("train_shape", "train_dggn", "train_baseline"))
   ahead = rec["evaluate"]["precompiled"]
   assert "error" not in ahead and ahead["programs"] == 2  # one call shape, both models
+  assert ahead["compile_s"] > 0  # (the persistent cache is the new workdir's: it compiled)
   assert rec["evaluate"].get("compile_s", 0.0) < ahead["compile_s"]  # loaded, not compiled again
 
 
