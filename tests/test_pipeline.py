@@ -495,13 +495,14 @@ def test_networks_initialised_ahead_are_those_a_stage_would_build_and_handed_out
   import jax
   pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path, progress=False, overlap=True)
   pipe._start_prebuild(["objects", "train_baseline"])
-  graphdef, params = pipe._take_prebuilt("baseline", "outcome")
+  (graphdef, params), seconds = pipe._take_prebuilt("baseline", "outcome")
+  assert seconds >= 0
   want_g, want = build(pipe.model_config("baseline"), pipe.recipe.training("baseline", "outcome").seed)
   assert graphdef == want_g
   for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(want), strict=True):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-  assert pipe._take_prebuilt("baseline", "outcome") is None  # once: training donates its buffers
-  assert pipe._take_prebuilt("dggn", "shape") is None  # not asked for
+  assert pipe._take_prebuilt("baseline", "outcome") == (None, None)  # once: training donates its buffers
+  assert pipe._take_prebuilt("dggn", "shape") == (None, None)  # not asked for
 
 
 def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):

@@ -78,10 +78,9 @@ class Pipeline:
     self._params: dict = {}  # (model, stage) -> restored params; dropped when that stage trains
     self._prebuilt: dict = {}  # (model, stage) -> its initial (graphdef, params), or the error
     self._prebuilder: threading.Thread | None = None
-    self._prebuilt_s: dict = {}  # (model, stage) -> seconds its prebuild took (not in its stage's time)
     self._precompiler: threading.Thread | None = None
     self._precompiled: dict | None = None  # what the precompiling thread did
-    self._order: list[str] = []  # the stages of the current run
+    self._searched = None  # the planning searches (plan and the precompiling thread both ask)
     self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
     self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
     self._check_recipe()
@@ -145,7 +144,6 @@ class Pipeline:
     order = [s for s in STAGES if s in stages]
     times: dict = {}
     compile_clock.install()
-    self._order = order
     self._stop.clear()  # a run that failed earlier on this object left it set
     if self.overlap:  # a GPU beside C MuJoCo workers: initialise the networks ahead, in a thread
       self._start_prebuild(order)
@@ -158,7 +156,7 @@ class Pipeline:
         if stage in times:  # train_shape, done beside the labelling
           continue
         if self.overlap and stage in ("train_dggn", "train_baseline") and {"evaluate", "plan"} & set(order):
-          self._start_precompile()  # while the outcome networks train (once; a cached program loads)
+          self._start_precompile("plan" in order)  # while the outcome networks train (once)
         if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
           label_stages = [s for s in order if s in BESIDE_SHAPE]
           beside = self._beside("train_shape", order.index("train_shape"), len(order), label_stages)
@@ -343,16 +341,17 @@ class Pipeline:
     with self._lock:
       self._params.pop((model, stage), None)  # its checkpoint is about to change
     init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
+    initial, ahead_s = self._take_prebuilt(model, stage)
     out = train_stage(self.model_config(model), cfg, self.stage_data(grasps=stage == "outcome"),
                       self.run_dir(model, stage), init_params=init, progress=self.progress,
-                      should_stop=self._stop.is_set, initial=self._take_prebuilt(model, stage))
+                      should_stop=self._stop.is_set, initial=initial)
     params = out.pop("params")
     if out["out_of_time"] and self._stop.is_set():  # stopped because a stage beside it failed
       raise KeyboardInterrupt(f"{stage_name} stopped at step {out['step']} (checkpointed)")
     with self._lock:
       self._params[model, stage] = params  # those of its last checkpoint: no restore to read them
-    if (model, stage) in self._prebuilt_s:
-      out["initialised_ahead_s"] = self._prebuilt_s.pop((model, stage))
+    if ahead_s is not None:
+      out["initialised_ahead_s"] = ahead_s
     return out
 
   def _start_prebuild(self, order: list[str]) -> None:
@@ -379,18 +378,16 @@ class Pipeline:
     self._prebuilder = threading.Thread(target=work, name="dggn-prebuild", daemon=True)
     self._prebuilder.start()
 
-  def _take_prebuilt(self, model: str, stage: str):
-    """The (graphdef, params) prebuilt for that run, waiting for it if under way; None if none."""
+  def _take_prebuilt(self, model: str, stage: str) -> tuple:
+    """((graphdef, params), seconds it took) prebuilt for that run, waiting for it if under way;
+    (None, None) if none (or it failed: the stage builds its own)."""
     thread = self._prebuilder
     if thread is None:
-      return None
+      return None, None
     while (model, stage) not in self._prebuilt and thread.is_alive():
       thread.join(0.05)
     built, seconds = self._prebuilt.pop((model, stage), (None, None))
-    if built is None or isinstance(built, Exception):
-      return None
-    self._prebuilt_s[model, stage] = seconds
-    return built
+    return (None, None) if built is None or isinstance(built, Exception) else (built, seconds)
 
   def stage_train_shape(self) -> dict:
     return self._train("train_shape")
@@ -420,19 +417,22 @@ class Pipeline:
     return self._test_data
 
   def _searches(self):
-    """The planning searches of the recipe's [plan] over the test scenes' balanced sets."""
-    from dggn_jax import plan_eval
-    from dggn_jax.data.shards import read_shard
-    cfg = self.recipe.plan
-    scenes, _, _ = self.test_data()
-    shards = [read_shard(layout.shard_file(self.workdir, s.scene_id, balanced=True))[0] for s in scenes]
-    return plan_eval.make_searches(shards, self.view_angles(scenes[0].scene_id), repeats=cfg.repeats,
-                                   elevation=cfg.elevation, max_seeds_per_scene=cfg.max_seeds_per_scene,
-                                   seed=cfg.seed)
+    """The planning searches of the recipe's [plan] over the test scenes' balanced sets (made once
+    per pipeline run: plan and the precompiling thread both ask)."""
+    if self._searched is None:
+      from dggn_jax import plan_eval
+      from dggn_jax.data.shards import read_shard
+      cfg = self.recipe.plan
+      scenes, _, _ = self.test_data()
+      shards = [read_shard(layout.shard_file(self.workdir, s.scene_id, balanced=True))[0] for s in scenes]
+      self._searched = plan_eval.make_searches(
+          shards, self.view_angles(scenes[0].scene_id), repeats=cfg.repeats, elevation=cfg.elevation,
+          max_seeds_per_scene=cfg.max_seeds_per_scene, seed=cfg.seed)
+    return self._searched
 
-  def scoring_calls(self) -> list[tuple[int, int]]:
-    """The (observations, actions) shapes of the network calls evaluate and plan make
-    (``evaluate.grouped_logits`` at the recipe's [evaluate] batch): one compiled program each."""
+  def scoring_calls(self, plan: bool = True) -> list[tuple[int, int]]:
+    """The (observations, actions) shapes of the network calls evaluate and (with ``plan``) plan
+    make (``evaluate.grouped_logits`` at the recipe's [evaluate] batch): one compiled program each."""
     from dggn_jax import evaluate, plan_eval
     _, _, grasps = self.test_data()
     batch = self.recipe.evaluate.batch
@@ -440,14 +440,14 @@ class Pipeline:
     shapes = []
     if len(counts):  # evaluate: every grasp of a scene scored from one view (view_logits)
       shapes.append((evaluate.call_rows(len(counts), int(counts.max()), batch), int(counts.max())))
-    if "plan" in self._order:
+    if plan:
       m = len(self._searches().scene)
       for name in self.recipe.plan.planners:
         k = plan_eval.make_planner(name, self.recipe.plan).num_candidates
         shapes.append((evaluate.call_rows(m, k, batch), k))
     return list(dict.fromkeys(shapes))
 
-  def _start_precompile(self) -> None:
+  def _start_precompile(self, plan: bool) -> None:
     """Compile evaluate's and plan's scoring programs for both models in a thread, into JAX's
     persistent compilation cache, while the outcome networks train (the GPU is busy, the host's
     cores are not); evaluate waits for it, then loads them instead of compiling (on the H200 the
@@ -465,7 +465,7 @@ class Pipeline:
       try:
         _, views, _ = self.test_data()
         height, width = views.depth.shape[-2:]
-        calls = self.scoring_calls()
+        calls = self.scoring_calls(plan)
         # the trained parameters are replicated over the data mesh: that sharding is in the program
         rep = NamedSharding(data_mesh(), PartitionSpec())
         for model in ("baseline", "dggn"):
