@@ -16,7 +16,8 @@ Variants of ours:
   xla                  project(impl="xla")
   pallas               project(impl="pallas") as projector.py has it (kernel defaults, 1-D ray
                        blocks, XLA scatter-add backward)
-  pallas_tuned         the fastest kernel configuration of a small sweep, pixel tiles on, XLA backward
+  pallas_tuned         the fastest kernel configuration of a small sweep (arithmetic, corner table,
+                       pixel tiles, block size, warps), XLA backward
   pallas_tuned_pbwd    the same plus the Pallas atomic-add backward (projector_pallas.scatter_one_sample)
 The last two stand for a proposed two-line change to projector.py and are emulated here by
 swapping ``projector_pallas.march`` / ``projector._scatter_one_sample`` while tracing.
@@ -185,7 +186,8 @@ def make_fns(grid, height, width, samples, impl, depth_mode="blend"):
 
 
 @contextlib.contextmanager
-def kernel_variant(width=None, block_rays=None, num_warps=None, corners=None, pallas_bwd=False):
+def kernel_variant(width=None, block_rays=None, num_warps=None, corners=None, arith=None,
+                   pallas_bwd=False):
   """Trace project(impl="pallas") with another kernel configuration / the Pallas backward."""
   from dggn_jax import projector
   from dggn_jax import projector_pallas as pp
@@ -197,6 +199,8 @@ def kernel_variant(width=None, block_rays=None, num_warps=None, corners=None, pa
     kw["num_warps"] = num_warps
   if corners is not None:
     kw["corners"] = corners
+  if arith is not None:
+    kw["arith"] = arith
   pp.march = functools.partial(orig_march, image_width=width, **kw)
   if pallas_bwd:
     projector._scatter_one_sample = pp.scatter_one_sample
@@ -351,13 +355,16 @@ def _gpu_variants(name, cfg, outs, result, args, grid, occ, view, proj, wd, wm, 
   if name == "global":
     sweep = []
     options = [(128, 4), (256, 4), (256, 8), (512, 8)] if not args.no_sweep else [(256, 4)]
-    for corners in pp.CORNERS:
+    kernels = [(a, c) for a in pp.ARITHS for c in pp.CORNERS
+               if not (a == "fast" and c == "packed_vec")]
+    for arith, corners in kernels:
       for tiles in (False, True):
         for block, warps in options:
           fwd, _ = make_fns(grid, H, W, D, "pallas")
           var = functools.partial(kernel_variant, width=W if tiles else None, block_rays=block,
-                                  num_warps=warps, corners=corners)
-          key = {"corners": corners, "tiles": tiles, "block_rays": block, "num_warps": warps}
+                                  num_warps=warps, corners=corners, arith=arith)
+          key = {"arith": arith, "corners": corners, "tiles": tiles, "block_rays": block,
+                 "num_warps": warps}
           try:
             t, (sd, sm) = time_jax(fwd, (occ, view, proj), args.warmup, reps, before_lower=var)
           except Exception as e:  # a configuration the Triton lowering rejects: say so, go on
@@ -370,13 +377,14 @@ def _gpu_variants(name, cfg, outs, result, args, grid, occ, view, proj, wd, wm, 
           _log(f"[sweep] {key}: {t['median_ms']:.3f} ms")
     result["sweep_global_fwd"] = sweep
     best = min((s for s in sweep if "error" not in s), key=lambda s: s["median_ms"])
-    result["best_kernel_config"] = {k: best[k] for k in ("corners", "tiles", "block_rays", "num_warps")}
+    result["best_kernel_config"] = {k: best[k] for k in ("arith", "corners", "tiles", "block_rays",
+                                                          "num_warps")}
   bc = result["best_kernel_config"]
   for label, pbwd in (("pallas_tuned", False), ("pallas_tuned_pbwd", True)):
     fwd, fwdbwd = make_fns(grid, H, W, D, "pallas")
     var = functools.partial(kernel_variant, width=W if bc["tiles"] else None,
                             block_rays=bc["block_rays"], num_warps=bc["num_warps"],
-                            corners=bc.get("corners"), pallas_bwd=pbwd)
+                            corners=bc.get("corners"), arith=bc.get("arith"), pallas_bwd=pbwd)
     entry = {}
     if not pbwd:
       entry["fwd"], _ = time_jax(fwd, (occ, view, proj), args.warmup, reps, before_lower=var)

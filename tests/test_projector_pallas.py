@@ -101,6 +101,51 @@ def test_march_matches_xla(binary, layout):
   assert np.sum(np.asarray(want.mask) > 0) > 0  # the cameras do see the grid
 
 
+# arith="fast" rounds its voxel coordinates (a + d b) and its sums differently: a coordinate off by
+# float32 eps * |u| (~2e-6 voxels at u = 16) moves U by as much times its slope (<= 1 per voxel).
+FAST_TOL = 1e-5
+
+
+@pytest.mark.parametrize("binary,layout", [
+    (False, dict(block_rays=32, arith="fast")),  # packed corners, 1-D blocks, last one padded
+    (True, dict(block_rays=32, image_width=8, arith="fast")),  # tiles; a binary grid's near-ties
+    (False, dict(block_rays=32, image_width=8, corners="grid", arith="fast")),
+])
+def test_march_fast_arith_matches_xla_to_rounding(binary, layout):
+  """Reductions agree to rounding; an arg may pick another sample of a near-tie, so each arg is
+  checked by the value the reference's own trilinear sampling gives at the sample it names."""
+  occ = _occupancy(1, binary)
+  height, width = (16, 8) if "image_width" in layout else (12, 10)
+  origin, dirs, depths, far = rays = _stacked_rays(_cameras(2, 4, height, width))
+  got = jax.jit(jax.vmap(lambda o, d, z, f: pp.march(occ, GRID, o, d, z, f, **layout)))(*rays)
+  want = _reference_views(occ, *rays)
+  for name in ("mask", "hard", "blend"):
+    np.testing.assert_allclose(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)),
+                               rtol=FAST_TOL, atol=FAST_TOL, err_msg=name)
+  flat = projector._pad_flat(occ)
+
+  def at(arg):  # (views, rays) depth and U of the reference at sample ``arg`` of each ray
+    d = jnp.take_along_axis(depths, arg, axis=1)
+    u = projector.trilinear_flat(flat, GRID.resolution, GRID, origin[:, None] + d[..., None] * dirs)
+    return d, u
+
+  _, u = at(got.mask_arg)
+  np.testing.assert_allclose(np.asarray(u), np.asarray(want.mask), atol=FAST_TOL)
+  d, u = at(got.blend_arg)
+  np.testing.assert_allclose(np.asarray(far[:, None] + u * (d - far[:, None])),
+                             np.asarray(want.blend), atol=FAST_TOL)
+  assert np.sum(np.asarray(want.mask) > 0) > 0
+
+
+def test_march_fast_arith_skips_rays_that_miss():
+  occ = _occupancy(3)
+  cam = _camera(CENTER + [0.3, 0.0, 0.0], CENTER + [0.6, 0.0, 0.0])
+  origin, dirs, depths, far = _rays(cam)
+  got = pp.march(occ, GRID, origin, dirs, depths, far, block_rays=32, arith="fast")
+  assert np.all(np.asarray(got.mask) == 0.0)
+  assert np.all(np.asarray(got.blend) == np.float32(far))
+
+
 def test_pack_cells_holds_each_cells_corners():
   occ = _occupancy(3)
   R, C = GRID.resolution, GRID.resolution + 1
@@ -214,6 +259,10 @@ def test_errors():
     pp.march(occ, GRID, origin, dirs, depths, far, image_width=7)
   with pytest.raises(ValueError, match="corners must be one of"):
     pp.march(occ, GRID, origin, dirs, depths, far, corners="texture")
+  with pytest.raises(ValueError, match="arith must be one of"):
+    pp.march(occ, GRID, origin, dirs, depths, far, arith="approximate")
+  with pytest.raises(ValueError, match="one by one"):
+    pp.march(occ, GRID, origin, dirs, depths, far, arith="fast", corners="packed_vec")
   with pytest.raises(ValueError, match="one entry per ray"):
     pp.scatter_one_sample(GRID.resolution, GRID, origin, dirs, depths,
                           jnp.zeros((3,), jnp.int32), jnp.zeros((3,), jnp.float32))

@@ -141,7 +141,7 @@ def fold_sample(carry, l, d, u, far):
   mask_arg = jnp.where(better, l, mask_arg)
   first = (u > 0.5) & (hard >= far)
   hard = jnp.where(first, d, hard)
-  b = u * d + (1.0 - u) * far
+  b = far + u * (d - far)  # = u d + (1 - u) Z_far; d - Z_far is one scalar per sample
   closer = b < blend
   blend = jnp.where(closer, b, blend)
   blend_arg = jnp.where(closer, l, blend_arg)

@@ -67,6 +67,8 @@ CORNERS = ("grid", "packed", "packed_vec")
 # "packed": 3.33 ms vs "grid" 3.65 ms for the global forward at B=256 x 4 views on an H100
 # (bench_projector.py sweep, 2026-12-21, benchmarks/results/projector_h100.json); same bits.
 DEFAULT_CORNERS = "packed"
+ARITHS = ("exact", "fast")
+DEFAULT_ARITH = "exact"
 _MIN_TILE_RAYS = 32
 
 
@@ -210,6 +212,42 @@ def _sample_occupancy(table_ref, base, inside, w, geo: _Geo, corners: str):
   return u
 
 
+def _sample_fast(table_ref, u, geo: _Geo, corners: str, interpret: bool):
+  """Trilinear U of one sample per ray, ``arith="fast"``: seven lerps instead of eight weights.
+
+  Same corners, same zero-outside rule and inside test as ``_corners`` (so U = 0 exactly where the
+  exact path has 0), but no clipping of the cell index (lanes outside the grid load nothing) and
+  ``a + t (b - a)`` nested along z, y, x: about a third fewer instructions per sample, equal to
+  the exact path to float rounding.
+  """
+  R = geo.resolution
+  inside = (u[0] > -1.0) & (u[0] < R) & (u[1] > -1.0) & (u[1] < R) & (u[2] > -1.0) & (u[2] < R)
+  fl = [jnp.floor(x) for x in u]
+  f = [u[c] - fl[c] for c in range(3)]
+  i = [x.astype(jnp.int32) for x in fl]
+  if corners == "grid":
+    P = R + 2
+    base = (i[0] * P + i[1]) * P + i[2] + (P * P + P + 1)  # + 1 on every axis: the padding
+    offsets = [off for off, *_ in _corner_terms(geo)]
+    size = P ** 3
+  else:
+    C = R + 1
+    base = ((i[0] * C + i[1]) * C + i[2] + (C * C + C + 1)) * 8
+    offsets = list(range(8))
+    size = C ** 3 * 8
+  if interpret:  # the interpreter gathers masked-off lanes too: keep their index in the table
+    base = jnp.clip(base, 0, size - 1 - offsets[-1])
+  val = [plgpu.load(table_ref.at[base + off], mask=inside, other=0.0) for off in offsets]
+
+  def lerp(a, b, t):
+    return a + t * (b - a)
+
+  # Corner j = 4 dx + 2 dy + dz (``_corner_terms``' order).
+  c0 = lerp(lerp(val[0], val[1], f[2]), lerp(val[2], val[3], f[2]), f[1])
+  c1 = lerp(lerp(val[4], val[5], f[2]), lerp(val[6], val[7], f[2]), f[1])
+  return lerp(c0, c1, f[0])
+
+
 def _box_interval(o, v, geo: _Geo):
   """Per-ray depth interval [enter, exit] inside the widened padded box (enter > exit: misses)."""
   big = jnp.full(v[0].shape, _FAR_AWAY, jnp.float32)
@@ -231,7 +269,7 @@ def _box_interval(o, v, geo: _Geo):
 
 def _march_kernel(origin_ref, dirs_ref, depths_ref, far_ref, occ_ref, mask_ref, marg_ref, hard_ref,
                   blend_ref, barg_ref, *, layout: _Layout, geo: _Geo, num_samples: int,
-                  corners: str):
+                  corners: str, arith: str, interpret: bool):
   n = _ray_ids(layout)
   o = [origin_ref[c] for c in range(3)]
   v = [dirs_ref[n * 3 + c] for c in range(3)]
@@ -239,13 +277,19 @@ def _march_kernel(origin_ref, dirs_ref, depths_ref, far_ref, occ_ref, mask_ref, 
   enter, exit_ = _box_interval(o, v, geo)
   lo = _reduce_all(enter, jnp.min)
   hi = _reduce_all(exit_, jnp.max)
+  if arith == "fast":  # voxel coordinates as u = a + d b: one FMA per axis and sample
+    a = [(o[c] - geo.lower[c]) * geo.inv_size[c] - 0.5 for c in range(3)]
+    b = [v[c] * geo.inv_size[c] for c in range(3)]
 
   def sample(l, carry):
     d = depths_ref[l]
 
     def visit(carry):
-      base, inside, w = _corners(_coords(o, v, d, geo), geo, corners)
-      u = _sample_occupancy(occ_ref, base, inside, w, geo, corners)
+      if arith == "fast":
+        u = _sample_fast(occ_ref, [a[c] + d * b[c] for c in range(3)], geo, corners, interpret)
+      else:
+        base, inside, w = _corners(_coords(o, v, d, geo), geo, corners)
+        u = _sample_occupancy(occ_ref, base, inside, w, geo, corners)
       return projector.fold_sample(carry, l, d, u, far)
 
     return lax.cond((d >= lo) & (d <= hi), visit, lambda c: c, carry)
@@ -287,7 +331,8 @@ def _prepare(grid, origin, dirs, depths, layout):
 
 def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width: int | None = None,
           block_rays: int = DEFAULT_BLOCK_RAYS, num_warps: int = DEFAULT_NUM_WARPS,
-          corners: str = DEFAULT_CORNERS, interpret: bool | None = None) -> projector._March:
+          corners: str = DEFAULT_CORNERS, arith: str = DEFAULT_ARITH,
+          interpret: bool | None = None) -> projector._March:
   """Fused ray march with exactly ``projector._march_xla``'s semantics.
 
   occupancy: (R, R, R) world-frame grid described by ``grid``. origin: (3,) camera centre.
@@ -296,6 +341,8 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
   GPU, same outputs). block_rays: rays per program (power of two). corners: where the 8 trilinear
   corners are read from (``CORNERS``): "grid" the padded grid, "packed" a per-cell table of 8
   contiguous values (same bits), "packed_vec" that table read as one block (equal to rounding).
+  arith: "exact" the reference's arithmetic to the bit (on CPU), "fast" fewer instructions per
+  sample (``_sample_fast``; "grid" and "packed" corners only), equal to rounding.
   interpret: run the Pallas interpreter (default: only on a CPU backend).
   Returns projector._March of (N,) arrays.
   """
@@ -312,6 +359,11 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
     raise ValueError("dirs must hold at least one ray")
   if corners not in CORNERS:
     raise ValueError(f"corners must be one of {CORNERS}, got {corners!r}")
+  if arith not in ARITHS:
+    raise ValueError(f"arith must be one of {ARITHS}, got {arith!r}")
+  if arith == "fast" and corners == "packed_vec":
+    raise ValueError('arith="fast" reads corners one by one: use corners="packed" or "grid"')
+  interp = _use_interpret(interpret)
   origin, dirs_flat, depths = _prepare(grid, origin, dirs, depths, layout)
   geo = _geo(grid)
   occupancy = jnp.asarray(occupancy, jnp.float32)
@@ -320,12 +372,13 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
   f32 = jax.ShapeDtypeStruct((layout.padded,), jnp.float32)
   i32 = jax.ShapeDtypeStruct((layout.padded,), jnp.int32)
   kernel = functools.partial(_march_kernel, layout=layout, geo=geo,
-                             num_samples=int(depths.shape[0]), corners=corners)
+                             num_samples=int(depths.shape[0]), corners=corners, arith=arith,
+                             interpret=interp)
   out = pl.pallas_call(
       kernel,
       out_shape=(f32, i32, f32, f32, i32),
       grid=(layout.num_programs,),
-      interpret=_use_interpret(interpret),
+      interpret=interp,
       compiler_params=plgpu.CompilerParams(num_warps=int(num_warps), num_stages=1),
       name="dggn_march",
   )(origin, dirs_flat, depths, far, table)
