@@ -122,6 +122,18 @@ def test_report_tables_bold_the_better_model():
   assert "**5.5**" in times
 
 
+def test_report_training_table_says_which_parameters_the_later_stages_used():
+  md = "\n".join(report.training_markdown({
+      "train_shape": {"step": 400, "loss": 0.5, "out_of_time": False},
+      "train_dggn": {"step": 3200, "loss": 1.78, "accuracy": 0.66, "out_of_time": True,
+                     "best": {"metric": "accuracy", "value": 0.7109, "step": 750}},
+      "render": {"seconds": 2.0}}))
+  assert "| shape network | 400 | loss 0.500 | step 400 (the last) |" in md
+  assert "| DGGN outcome | 3200 (time budget) | loss 1.780, accuracy 0.660 | step 750 (best accuracy 0.711) |" in md
+  assert "baseline" not in md
+  assert report.training_markdown({"render": {"seconds": 2.0}}) == []
+
+
 def test_report_columns_are_the_categories_generated_first_then_a_users_own():
   outcome = {m: {"15.0": {"drill": 55.0, "mug": 60.0, "bottle": 52.0, "all": 56.0}} for m in ("dggn", "baseline")}
   assert "| method / category | bottle | mug | drill | all |" in report.outcome_markdown(outcome, [15.0], "T")

@@ -1,5 +1,6 @@
 """Training: resume after SIGKILL reaches the same state, 1 vs 4 devices, NaN stop, config guard."""
 
+import json
 import os
 import signal
 import subprocess
@@ -151,6 +152,59 @@ def test_time_budget_stops_checkpointed_and_resumes_to_the_same_state(tmp_path):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
   with pytest.raises(ValueError, match="time_budget_s must be positive"):
     TrainConfig(time_budget_s=0)
+
+
+def _val_passes(run):
+  rows = [json.loads(line) for line in open(run / "metrics.jsonl")]
+  return [r for r in rows if r["split"] == "val"]
+
+
+def test_keep_best_returns_and_loads_the_best_validation_pass_and_resumes_to_the_same_pick(tmp_path):
+  from dggn_jax.train.cli import load_params
+  data = train_worker.data()
+  # A learning rate this high makes the validation loss rise after the first steps.
+  cfg = TrainConfig(**dict(train_worker.config(8).to_dict(), eval_every=1, learning_rate=0.3,
+                           keep_best="loss"))
+  out = train_stage(train_worker.TINY, cfg, data, tmp_path / "run", progress=False)
+  passes = _val_passes(tmp_path / "run")
+  assert [p["step"] for p in passes] == list(range(1, 9))
+  pick = min(passes, key=lambda p: p["loss"])
+  assert pick["step"] < 8, "the test needs a best pass before the last one"
+  assert out["best"] == {"metric": "loss", "value": pytest.approx(pick["loss"]), "step": pick["step"]}
+  assert out["step"] == 8 and out["loss"] == pytest.approx(passes[-1]["loss"])  # the last pass's
+  # The state after pick["step"] steps (a shorter run of the same seed) is what was kept ...
+  short = train_stage(train_worker.TINY, TrainConfig(**dict(cfg.to_dict(), steps=pick["step"],
+                                                            keep_best=None)),
+                      data, tmp_path / "short", progress=False)
+  assert not (tmp_path / "short" / "best").exists()
+  for a, b in zip(_leaves(out["params"]), _leaves(short["params"])):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  # ... what later stages load ...
+  for a, b in zip(_leaves(load_params(tmp_path / "run", train_worker.TINY)), _leaves(short["params"])):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  # ... and what a run cut short and resumed keeps.
+  cut = train_stage(train_worker.TINY, cfg, data, tmp_path / "cut", progress=False, stop_after=3)
+  assert cut["step"] == 3
+  again = train_stage(train_worker.TINY, cfg, data, tmp_path / "cut", progress=False)
+  assert again["best"] == out["best"]
+  for a, b in zip(_leaves(again["params"]), _leaves(out["params"])):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  # Resumed without selection, the run's pick is dropped: later stages use its final state.
+  final = train_stage(train_worker.TINY, TrainConfig(**dict(cfg.to_dict(), keep_best=None)), data,
+                      tmp_path / "cut", progress=False)
+  assert "best" not in final and not (tmp_path / "cut" / "best").exists()
+  for a, b in zip(_leaves(load_params(tmp_path / "cut", train_worker.TINY)), _leaves(final["params"])):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+
+def test_keep_best_names_a_metric_of_its_stage():
+  with pytest.raises(ValueError, match=r"keep_best must be one of \['loss'\] for the shape stage"):
+    TrainConfig(stage="shape", keep_best="accuracy")
+  with pytest.raises(ValueError, match="keep_best must be one of"):
+    TrainConfig(stage="outcome", keep_best="auc")
+  assert TrainConfig(stage="outcome", keep_best="accuracy").keep_best == "accuracy"
+  with pytest.raises(ValueError, match="val_batches must be >= 1"):
+    TrainConfig(val_batches=0)
 
 
 def test_a_training_config_refuses_rates_clips_and_weights_that_would_train_nothing():

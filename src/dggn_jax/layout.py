@@ -33,6 +33,7 @@ XLA_CACHE = "xla_cache"
 RECIPE = "recipe.json"
 STAGES = "stages.json"
 CHECKPOINTS = "checkpoints"  # inside a training run's folder
+BEST = "best"  # inside a training run's folder: the parameters of its best validation pass
 
 # What a variant of a finished workdir (another model option, another training seed) can copy
 # instead of remaking: its data, its recipe and its compile cache; training runs it shares are named
@@ -79,6 +80,11 @@ def run_dir(workdir, model: str, stage: str) -> Path:
 def checkpoints_dir(run) -> Path:
   """A training run's checkpoints (and their config.json), given the run's folder."""
   return Path(run) / CHECKPOINTS
+
+
+def best_dir(run) -> Path:
+  """A training run's best-validation parameters (``keep_best``), given the run's folder."""
+  return Path(run) / BEST
 
 
 def results_dir(workdir) -> Path:

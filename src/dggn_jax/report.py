@@ -139,6 +139,31 @@ def times_markdown(stages: dict) -> str:
   return "\n".join(lines) + "\n" + note
 
 
+TRAIN_STAGES = (("train_shape", "shape network"), ("train_dggn", "DGGN outcome"),
+                ("train_baseline", "baseline CNN outcome"))
+
+
+def training_markdown(stages: dict) -> list[str]:
+  """Per training stage: the steps it reached (and whether a time budget cut it), its last
+  validation pass, and which parameters the later stages used: that pass's, or with
+  ``keep_best`` the best pass's."""
+  rows = []
+  for name, what in TRAIN_STAGES:
+    rec = stages.get(name)
+    if not rec or "step" not in rec:
+      continue
+    last = ", ".join(f"{k} {rec[k]:.3f}" for k in ("loss", "accuracy") if k in rec)
+    best = rec.get("best")
+    used = f"step {best['step']} (best {best['metric']} {best['value']:.3f})" if best else \
+        f"step {rec['step']} (the last)"
+    cut = " (time budget)" if rec.get("out_of_time") else ""
+    rows.append(f"| {what} | {rec['step']}{cut} | {last} | {used} |")
+  if not rows:
+    return []
+  return ["## Training", "", "| network | steps | last validation pass | parameters used |",
+          "| --- | ---: | --- | --- |", *rows, ""]
+
+
 # --------------------------------------------------------------------------------------------------
 # Figures
 # --------------------------------------------------------------------------------------------------
@@ -379,6 +404,7 @@ def write_report(pipe) -> Path:
   md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages), ""]
   md += _data_section(stages)
+  md += training_markdown(stages)
   figs = {}
   if evaluation:
     out_t = evaluation["outcome"]

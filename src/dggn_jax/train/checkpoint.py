@@ -81,6 +81,61 @@ class Checkpointer:
     self.manager.close()
 
 
+SELECTION = "selection.json"
+
+
+class BestParams:
+  """The parameters of a run's best validation pass (``TrainConfig.keep_best``), one orbax step
+  directory each, and ``selection.json`` ({"metric", "value", "step"}) naming the one in force.
+
+  selection.json is written after its parameters and names a step that is kept (the two newest
+  are), so a run killed between the two writes still finds the previous selection whole.
+  """
+
+  def __init__(self, directory: str | Path):
+    self.directory = Path(directory).absolute()
+    self._manager = None
+
+  def _mgr(self):
+    if self._manager is None:
+      self._manager = ocp.CheckpointManager(
+          self.directory, options=ocp.CheckpointManagerOptions(
+              max_to_keep=2, create=True, enable_async_checkpointing=False))
+    return self._manager
+
+  def selection(self) -> dict | None:
+    """{"metric", "value", "step"} of the kept parameters, or None if there are none."""
+    path = self.directory / SELECTION
+    if not path.exists():
+      return None
+    sel = read_json(path)
+    return sel if (self.directory / str(sel["step"])).is_dir() else None
+
+  def save(self, step: int, params, metric: str, value: float) -> None:
+    self._mgr().save(int(step), args=ocp.args.StandardSave(params), force=True)
+    self._mgr().wait_until_finished()
+    atomic_write_json(self.directory / SELECTION, {"metric": metric, "value": float(value),
+                                                   "step": int(step)})
+
+  def restore(self, like):
+    """The kept parameters, with the structure (and shardings, if any) of ``like``."""
+    sel = self.selection()
+    if sel is None:
+      raise FileNotFoundError(f"no best-validation parameters in {self.directory}")
+    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
+    try:
+      return self._mgr().restore(sel["step"], args=ocp.args.StandardRestore(abstract))
+    except Exception as e:  # orbax raises many types for damaged files
+      raise ValueError(f"the best-validation parameters {self.directory / str(sel['step'])} are "
+                       f"unreadable or do not match the model ({type(e).__name__}: {str(e)[:300]}). "
+                       f"Delete {self.directory} to use the run's final state instead.") from e
+
+  def close(self) -> None:
+    if self._manager is not None:
+      self._manager.close()
+      self._manager = None
+
+
 def config_file(directory: str | Path) -> Path:
   """Where the configs of the checkpoints in ``directory`` are stored (written with the first save)."""
   return Path(directory) / CONFIG

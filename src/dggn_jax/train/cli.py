@@ -27,10 +27,11 @@ from dggn_jax.train.config import TrainConfig
 
 
 def load_params(directory: Path, model_cfg: ModelConfig):
-  """Parameters of the latest checkpoint in ``directory`` (built for ``model_cfg``)."""
+  """Parameters of the run in ``directory`` (built for ``model_cfg``): its best validation pass's
+  if its last call kept one (``keep_best``), else its latest checkpoint's."""
   from dggn_jax.models import build
   from dggn_jax.train import steps
-  from dggn_jax.train.checkpoint import Checkpointer, config_diff, load_config
+  from dggn_jax.train.checkpoint import BestParams, Checkpointer, config_diff, load_config
   from dggn_jax.train.loop import trainable_part
   stored = load_config(layout.checkpoints_dir(directory))
   trained = ModelConfig.from_dict(stored["model"])
@@ -50,6 +51,12 @@ def load_params(directory: Path, model_cfg: ModelConfig):
   _, params = build(trained, abstract=True)  # the restore's target: shapes, no initialisation
   train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
   tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
+  best = BestParams(layout.best_dir(directory))
+  if best.selection() is not None:
+    try:  # the pick of the run's best validation pass, if it made one
+      return best.restore(params)
+    finally:
+      best.close()
   ckpt = Checkpointer(layout.checkpoints_dir(directory), stored)
   state = ckpt.restore(steps.abstract_state(params, tx))
   ckpt.close()
@@ -84,6 +91,8 @@ def configs_for(args, image_size: int):
                                  "eval_every": args.eval_every,
                                  "checkpoint_every": args.checkpoint_every,
                                  "time_budget_s": args.time_budget}.items() if v is not None}
+  if args.keep_best is not None:
+    overrides["keep_best"] = None if args.keep_best == "off" else args.keep_best
   if args.joint:
     overrides["freeze_shape"] = False
   return model, dataclasses.replace(train, **overrides)
@@ -133,6 +142,10 @@ def register(subparsers) -> None:
                  help=f"steps between validation passes (default: the recipe's, else {TrainConfig.eval_every})")
   p.add_argument("--checkpoint-every", type=int,
                  help=f"steps between checkpoints (default: the recipe's, else {TrainConfig.checkpoint_every})")
+  p.add_argument("--keep-best", choices=("loss", "accuracy", "off"),
+                 help="use the parameters of the validation pass with the lowest loss or (outcome "
+                 "stage) the highest accuracy, kept in RUN/best/, instead of the final state; off: "
+                 "the final state (default: the recipe's, else off)")
   p.add_argument("--time-budget", type=float, metavar="SECONDS",
                  help="stop this call after SECONDS (compile included), checkpointed; a later call resumes")
   p.add_argument("--joint", action="store_true", help="stage 2: fine-tune the shape network too")

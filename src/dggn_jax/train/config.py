@@ -8,6 +8,10 @@ import math
 from dggn_jax import configs
 
 
+# Per stage, the validation metrics ``keep_best`` may select by, and whether higher is better.
+BEST_METRICS = {"shape": {"loss": False}, "outcome": {"loss": False, "accuracy": True}}
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
   """One training stage. ``stage="shape"`` pre-trains the shape network (paper: 400K iterations x
@@ -28,6 +32,13 @@ class TrainConfig:
   # that says 'fail' to everything, which scores 50 % on the balanced evaluation sets.
   balanced_batches: bool = True
   eval_every: int = 200  # steps between validation passes (an "epoch" here)
+  val_batches: int = 4  # batches of batch_size validation samples per pass (fixed draws)
+  # Model selection: the parameters of the validation pass with the lowest "loss" or the highest
+  # "accuracy" (outcome stage) are kept (W/train/RUN/best/) and are what later stages use; None:
+  # the final state. An outcome network overfits its few thousand labelled scenes within a few
+  # thousand steps (vr101 DGGN val loss 0.61 at step 200, 1.78 at 3,200): selection makes the
+  # tables independent of how many steps a time budget allowed.
+  keep_best: str | None = None
   checkpoint_every: int = 200
   log_every: int = 20
   seed: int = 0
@@ -40,11 +51,15 @@ class TrainConfig:
   def __post_init__(self):
     if self.stage not in ("shape", "outcome"):
       raise ValueError(f"stage must be 'shape' or 'outcome', got {self.stage!r}")
-    for name in ("steps", "batch_size", "views_per_scene", "eval_every", "checkpoint_every", "log_every"):
+    for name in ("steps", "batch_size", "views_per_scene", "eval_every", "val_batches",
+                 "checkpoint_every", "log_every"):
       if int(getattr(self, name)) < 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.optimizer not in ("adam", "sgd"):
       raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
+    if self.keep_best not in BEST_METRICS.get(self.stage, {}) and self.keep_best is not None:
+      raise ValueError(f"keep_best must be one of {sorted(BEST_METRICS[self.stage])} for the "
+                       f"{self.stage} stage (or absent: the final state), got {self.keep_best!r}")
     if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
       raise ValueError(f"time_budget_s must be positive (or absent for no cap), got {self.time_budget_s}")
     if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):

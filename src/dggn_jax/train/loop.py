@@ -24,10 +24,9 @@ from tqdm.auto import tqdm
 from dggn_jax import layout
 from dggn_jax.models import ModelConfig, build
 from dggn_jax.train import steps
-from dggn_jax.train.checkpoint import Checkpointer
-from dggn_jax.train.config import TrainConfig
+from dggn_jax.train.checkpoint import BestParams, Checkpointer
+from dggn_jax.train.config import BEST_METRICS, TrainConfig
 
-VAL_BATCHES = 4
 VAL_KEY = 12345
 
 
@@ -84,7 +83,8 @@ def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int, view
 
 
 # Keys that may change between a run and its resumption (a longer schedule, other logging).
-SCHEDULE_KEYS = ("steps", "eval_every", "checkpoint_every", "log_every", "time_budget_s")
+SCHEDULE_KEYS = ("steps", "eval_every", "val_batches", "checkpoint_every", "log_every",
+                 "time_budget_s", "keep_best")
 
 
 def _identity(cfg: TrainConfig) -> dict:
@@ -111,6 +111,41 @@ def _validate(evaluate, params, batches) -> dict:
   return {k: float(np.mean([v[k] for v in vals])) for k in vals[0]}
 
 
+class _Best:
+  """The best validation pass so far of a ``keep_best`` run: its value, step and (if made in this
+  call) a copy of its parameters (the train step donates the state's buffers)."""
+
+  def __init__(self, cfg: TrainConfig, keeper: BestParams, start: int, resuming: bool):
+    self.metric, self.keeper = cfg.keep_best, keeper
+    self.higher = BEST_METRICS[cfg.stage][cfg.keep_best]
+    self.value = self.step = self.params = None
+    self.unsaved = False
+    sel = keeper.selection() if resuming else None
+    if sel is not None and sel["metric"] == self.metric and sel["step"] <= start:
+      self.value, self.step = sel["value"], sel["step"]  # its parameters stay on disk until asked
+    elif sel is not None:  # another metric, or saved after the checkpoint this run resumes from
+      print(f"train {cfg.stage}: the kept parameters in {keeper.directory} ({sel['metric']}, step "
+            f"{sel['step']}) do not fit this run (keep_best={self.metric!r}, resuming at step "
+            f"{start}); selecting anew from step {start}", flush=True)
+
+  def offer(self, step: int, metrics: dict, params) -> None:
+    v = float(metrics[self.metric])
+    if self.value is None or (v > self.value if self.higher else v < self.value):
+      self.value, self.step, self.unsaved = v, step, True
+      self.params = jax.tree.map(lambda x: jnp.array(x, copy=True), params)
+
+  def save(self) -> None:
+    if self.unsaved:
+      self.keeper.save(self.step, self.params, self.metric, self.value)
+      self.unsaved = False
+
+  def get_params(self, like):
+    return self.params if self.params is not None else self.keeper.restore(like)
+
+  def info(self) -> dict:
+    return {"metric": self.metric, "value": self.value, "step": self.step}
+
+
 def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workdir: str | Path, *,
                 init_params: dict | None = None, resume: bool = True, progress: bool = True,
                 stop_after: int | None = None, should_stop=None, initial: tuple | None = None) -> dict:
@@ -123,6 +158,9 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   ``stop_after``: leave after this many steps of this call (for tests of resumption).
   ``initial``: ``build(model_cfg, cfg.seed)`` made ahead (its ~75 initialiser programs compile for
   10-20 s; a pipeline builds them while earlier stages run); used unless the run resumes.
+
+  With ``cfg.keep_best`` the returned ``params`` are those of the best validation pass (under
+  ``layout.best_dir(workdir)``; which one: key "best"), the metrics still the last pass's.
   """
   workdir = Path(workdir)
   workdir.mkdir(parents=True, exist_ok=True)
@@ -135,6 +173,12 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   keyed = model_cfg.shape_part() if cfg.stage == "shape" else model_cfg
   ckpt = Checkpointer(layout.checkpoints_dir(workdir), {"model": keyed.to_dict(), "train": _identity(cfg)})
   resuming = resume and ckpt.latest_step() is not None
+  keeper = BestParams(layout.best_dir(workdir))
+  # Starting over, or no longer selecting: an earlier call's pick is void (a run's best/ exists
+  # only while its last call selected, so load_params needs no config to know whether to use it).
+  if (not resuming or cfg.keep_best is None) and keeper.directory.exists():
+    import shutil
+    shutil.rmtree(keeper.directory)
   # a resumed run restores every parameter: it needs their shapes, not an initialisation
   graphdef, params = initial if initial is not None and not resuming else \
       build(model_cfg, cfg.seed, abstract=resuming)
@@ -155,7 +199,8 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   evaluate = steps.make_eval_fn(graphdef, model_cfg, cfg)
   val_sample, val_inputs = make_sampler(data, cfg, "val", cfg.batch_size, views_data)
   val_sample, val_inputs = jax.jit(val_sample), jax.device_put(val_inputs, replicated)
-  val_batches = [val_sample(jax.random.PRNGKey(VAL_KEY + i), val_inputs) for i in range(VAL_BATCHES)]
+  val_batches = [val_sample(jax.random.PRNGKey(VAL_KEY + i), val_inputs) for i in range(cfg.val_batches)]
+  best = _Best(cfg, keeper, start, resuming) if cfg.keep_best else None
   key = jax.random.PRNGKey(cfg.seed)
   log = open(workdir / "metrics.jsonl", "a")
   last_val: dict = {}
@@ -193,16 +238,25 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
         last_val = _validate(evaluate, state.params, val_batches)
         log.write(json.dumps(dict(last_val, step=step, split="val")) + "\n")
         log.flush()
+        if best is not None:
+          best.offer(step, last_val, state.params)
       if saving:
+        if best is not None:  # first, so that a resumed run never lacks the pick it resumes with
+          best.save()
         ckpt.save(step, state)
   finally:
     bar.close()
     log.close()
     ckpt.close()
+    keeper.close()
   if not last_val:
     last_val = _validate(evaluate, state.params, val_batches)
   if out_of_time:
     why = f"time budget of {cfg.time_budget_s:g} s reached" if late else "stopped"
     print(f"train {cfg.stage}: {why} at step {int(state.step)} of {cfg.steps}; a later call resumes "
           "from there", flush=True)
-  return dict(last_val, step=int(state.step), params=state.params, out_of_time=out_of_time)
+  out = dict(last_val, step=int(state.step), params=state.params, out_of_time=out_of_time)
+  if best is not None and best.step is not None:
+    out.update(params=best.get_params(state.params), best=best.info())
+  keeper.close()
+  return out
