@@ -310,11 +310,14 @@ def _toml(d: dict) -> str:
 
 
 @pytest.mark.slow
-def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path):
+def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path, monkeypatch):
   """--overlap on (what a GPU beside C MuJoCo labels gets): the networks are initialised in a thread
   during the data stages and handed to their stages; evaluate's scoring programs compile into the
   persistent cache while the outcome networks train, and evaluate loads them."""
+  import threading
+
   import jax
+  from jax._src import monitoring
   from dggn_jax import evaluate
   jax.clear_caches()  # programs an earlier test of this process compiled would hide what is measured
   evaluate._JITTED.clear()
@@ -323,15 +326,38 @@ def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path)
   work = tmp_path / "w"
   stages = ["objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
             "evaluate"]
-  assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
-               "--overlap", "on", "--stages", *stages]) == 0
+  # The scoring programs' XLA compiles, by thread (evaluate's compile seconds alone are no proof:
+  # under load its other programs' tracing can outlast the precompile's whole compile).
+  evaluating, compiles = [], []
+
+  def on_duration(event, duration, fun_name=None, **_):
+    if event == "/jax/core/compile/backend_compile_duration" and fun_name == "jit(grouped_scores)":
+      compiles.append("evaluate" if threading.get_ident() in evaluating else
+                      threading.current_thread().name)
+
+  stage_evaluate = pipeline.Pipeline.stage_evaluate
+
+  def watched(self):
+    evaluating.append(threading.get_ident())
+    try:
+      return stage_evaluate(self)
+    finally:
+      evaluating.clear()
+
+  monkeypatch.setattr(pipeline.Pipeline, "stage_evaluate", watched)
+  jax.monitoring.register_event_duration_secs_listener(on_duration)
+  try:
+    assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
+                 "--overlap", "on", "--stages", *stages]) == 0
+  finally:
+    monitoring.unregister_event_duration_listener(on_duration)
   rec = json.loads((work / "stages.json").read_text())
   assert rec["train_shape"]["beside"] == ["label", "eval_label"]
   assert all(rec[s]["initialised_ahead_s"] >= 0 for s in ("train_shape", "train_dggn", "train_baseline"))
   ahead = rec["evaluate"]["precompiled"]
   assert "error" not in ahead and ahead["programs"] == 2  # one call shape, both models
   assert ahead["compile_s"] > 0  # (the persistent cache is the new workdir's: it compiled)
-  assert rec["evaluate"].get("compile_s", 0.0) < ahead["compile_s"]  # loaded, not compiled again
+  assert len(compiles) == ahead["programs"] and "evaluate" not in compiles, compiles  # made ahead only
 
 
 def test_report_says_why_a_category_is_not_in_the_tables():

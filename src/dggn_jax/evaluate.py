@@ -49,8 +49,12 @@ def grouped_logits_fn(graphdef):
   """The jitted ``DGGN.predict_grouped`` of a model: (params, rgbd (M, H, W, 4), view (M, 4, 4),
   actions (M, K, 6), projection (M, 4, 4)) -> logits (M, K); one per model, shared by evaluation
   and planning."""
-  return _cached_jit("grouped", graphdef, lambda: lambda p, rgbd, view, actions, proj: apply(
-      graphdef, p, "predict_grouped", rgbd, view, actions, proj))
+  def make():
+    def grouped_scores(p, rgbd, view, actions, proj):  # the name JAX's compile events carry
+      return apply(graphdef, p, "predict_grouped", rgbd, view, actions, proj)
+    return grouped_scores
+
+  return _cached_jit("grouped", graphdef, make)
 
 
 def grouped_logits(graphdef, params, observe, actions: np.ndarray, batch: int = 256) -> np.ndarray:

@@ -307,6 +307,13 @@ class Pipeline:
     ckpt.close()
     return step
 
+  def selected_step(self, model: str, stage: str) -> int | None:
+    """The step of the best validation pass whose parameters the run's users get (``keep_best``),
+    or None where the run keeps none (they get its latest checkpoint)."""
+    from dggn_jax.train.checkpoint import BestParams
+    sel = BestParams(layout.best_dir(self.run_dir(model, stage))).selection()
+    return None if sel is None else sel["step"]
+
   def stage_data(self, grasps: bool = True):
     """The train / val views (loaded once), with their grasps when ``grasps`` (the shape stage
     needs none: it may run before the labels exist)."""
@@ -504,6 +511,7 @@ class Pipeline:
     from dggn_jax.data.shards import shard_files
     return {"section": self.recipe.section_hash(section), "model": self.recipe.section_hash("model"),
             "checkpoints": {f"{m}-{s}": self.checkpoint_step(m, s) for m, s in TRAIN_RUNS.values()},
+            "selected": {f"{m}-{s}": self.selected_step(m, s) for m, s in TRAIN_RUNS.values()},
             "eval_shards": [p.name for p in shard_files(layout.labels_dir(self.workdir, balanced=True))]}
 
   def _cached(self, path: Path, fingerprint: dict):
