@@ -95,7 +95,7 @@ def test_march_matches_xla(binary, layout):
   occ = _occupancy(1, binary)
   height, width = (16, 8) if "image_width" in layout else (12, 10)
   rays = _stacked_rays(_cameras(2, 4, height, width))
-  march = jax.jit(jax.vmap(lambda o, d, z, f: pp.march(occ, GRID, o, d, z, f, **layout)))
+  march = jax.jit(jax.vmap(lambda o, d, z, f: pp.march(occ, GRID, o, d, z, f, arith="exact", **layout)))
   want = _reference_views(occ, *rays)
   _assert_march_equal(march(*rays), want)
   assert np.sum(np.asarray(want.mask) > 0) > 0  # the cameras do see the grid
@@ -161,7 +161,7 @@ def test_march_skips_rays_that_miss():
   occ = _occupancy(3)
   cam = _camera(CENTER + [0.3, 0.0, 0.0], CENTER + [0.6, 0.0, 0.0])
   origin, dirs, depths, far = _rays(cam)
-  got = pp.march(occ, GRID, origin, dirs, depths, far, block_rays=32)
+  got = pp.march(occ, GRID, origin, dirs, depths, far, block_rays=32, arith="exact")
   _assert_march_equal(got, _reference(occ, cam))
   assert np.all(np.asarray(got.mask) == 0.0)
   assert np.all(np.asarray(got.blend) == np.float32(far))
@@ -177,7 +177,7 @@ def test_march_vmap_jit():
   origin, dirs, depths, far = (stack(k) for k in range(4))
 
   def one(occ, o, d, z, f):
-    return pp.march(occ, GRID, o, d, z, f, block_rays=64)
+    return pp.march(occ, GRID, o, d, z, f, block_rays=64, arith="exact")
 
   f = jax.jit(jax.vmap(jax.vmap(one, in_axes=(None, 0, 0, 0, 0))))
   got = f(occs, origin, dirs, depths, far)
@@ -218,8 +218,12 @@ def test_scatter_one_sample_vmap_accumulates():
     np.testing.assert_allclose(np.asarray(got[i]), np.asarray(want), rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("depth_mode", ["blend", "hard"])
-def test_project_pallas_equals_xla_with_gradients(depth_mode):
+@pytest.mark.parametrize("depth_mode,arith", [("blend", "exact"), ("hard", "exact"),
+                                              ("blend", "fast")])
+def test_project_pallas_equals_xla_with_gradients(depth_mode, arith, monkeypatch):
+  """project(impl="pallas") with the kernel's arithmetic (its DEFAULT_ARITH) set each way."""
+  monkeypatch.setattr(pp, "DEFAULT_ARITH", arith)
+  tol = TOL if arith == "exact" else FAST_TOL
   B, V = 2, 2
   occs = jnp.stack([_occupancy(30 + b) for b in range(B)])
   cams = [_cameras(40 + b, V) for b in range(B)]
@@ -239,8 +243,8 @@ def test_project_pallas_equals_xla_with_gradients(depth_mode):
 
   (lx, ox), gx = jax.jit(jax.value_and_grad(lambda o: loss(o, "xla"), has_aux=True))(occs)
   (lp, op), gp = jax.jit(jax.value_and_grad(lambda o: loss(o, "pallas"), has_aux=True))(occs)
-  np.testing.assert_allclose(np.asarray(op.depth), np.asarray(ox.depth), rtol=TOL, atol=TOL)
-  np.testing.assert_allclose(np.asarray(op.mask), np.asarray(ox.mask), rtol=TOL, atol=TOL)
+  np.testing.assert_allclose(np.asarray(op.depth), np.asarray(ox.depth), rtol=tol, atol=tol)
+  np.testing.assert_allclose(np.asarray(op.mask), np.asarray(ox.mask), rtol=tol, atol=tol)
   np.testing.assert_allclose(float(lp), float(lx), rtol=1e-5)
   assert float(jnp.max(jnp.abs(gx))) > 0.0
   np.testing.assert_allclose(np.asarray(gp), np.asarray(gx), rtol=1e-5, atol=1e-5)

@@ -331,7 +331,7 @@ def _prepare(grid, origin, dirs, depths, layout):
 
 def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width: int | None = None,
           block_rays: int = DEFAULT_BLOCK_RAYS, num_warps: int = DEFAULT_NUM_WARPS,
-          corners: str = DEFAULT_CORNERS, arith: str = DEFAULT_ARITH,
+          corners: str = DEFAULT_CORNERS, arith: str | None = None,
           interpret: bool | None = None) -> projector._March:
   """Fused ray march with exactly ``projector._march_xla``'s semantics.
 
@@ -342,7 +342,8 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
   corners are read from (``CORNERS``): "grid" the padded grid, "packed" a per-cell table of 8
   contiguous values (same bits), "packed_vec" that table read as one block (equal to rounding).
   arith: "exact" the reference's arithmetic to the bit (on CPU), "fast" fewer instructions per
-  sample (``_sample_fast``; "grid" and "packed" corners only), equal to rounding.
+  sample (``_sample_fast``; "grid" and "packed" corners only), equal to rounding; None:
+  ``DEFAULT_ARITH`` (read at call time).
   interpret: run the Pallas interpreter (default: only on a CPU backend).
   Returns projector._March of (N,) arrays.
   """
@@ -359,6 +360,7 @@ def march(occupancy, grid: VoxelGrid, origin, dirs, depths, far, *, image_width:
     raise ValueError("dirs must hold at least one ray")
   if corners not in CORNERS:
     raise ValueError(f"corners must be one of {CORNERS}, got {corners!r}")
+  arith = DEFAULT_ARITH if arith is None else arith
   if arith not in ARITHS:
     raise ValueError(f"arith must be one of {ARITHS}, got {arith!r}")
   if arith == "fast" and corners == "packed_vec":
