@@ -150,6 +150,12 @@ def _coords(o, v, d, geo: _Geo):
   return [((o[c] + d * v[c]) - geo.lower[c]) * geo.inv_size[c] - 0.5 for c in range(3)]
 
 
+def _inside(u, R: int):
+  """Whether coords u lie where trilinear sampling of the zero-padded grid can be non-zero: the
+  one zero-outside rule of both arithmetics (and of ``projector._corners``)."""
+  return (u[0] > -1.0) & (u[0] < R) & (u[1] > -1.0) & (u[1] < R) & (u[2] > -1.0) & (u[2] < R)
+
+
 def _corners(u, geo: _Geo, corners: str = "grid"):
   """Base flat index, inside flag and per-axis (w0, w1) weights of coords u.
 
@@ -158,7 +164,7 @@ def _corners(u, geo: _Geo, corners: str = "grid"):
   """
   R = geo.resolution
   P = R + 2
-  inside = (u[0] > -1.0) & (u[0] < R) & (u[1] > -1.0) & (u[1] < R) & (u[2] > -1.0) & (u[2] < R)
+  inside = _inside(u, R)
   i0 = []
   w = []
   for c in range(3):
@@ -221,7 +227,7 @@ def _sample_fast(table_ref, u, geo: _Geo, corners: str, interpret: bool):
   the exact path to float rounding.
   """
   R = geo.resolution
-  inside = (u[0] > -1.0) & (u[0] < R) & (u[1] > -1.0) & (u[1] < R) & (u[2] > -1.0) & (u[2] < R)
+  inside = _inside(u, R)
   fl = [jnp.floor(x) for x in u]
   f = [u[c] - fl[c] for c in range(3)]
   i = [x.astype(jnp.int32) for x in fl]

@@ -49,14 +49,14 @@ def load_params(directory: Path, model_cfg: ModelConfig):
                      f"the hand: recipe [gripper], or the labels' for dggn train), "
                      f"or retrain it")
   _, params = build(trained, abstract=True)  # the restore's target: shapes, no initialisation
-  train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
-  tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
   best = BestParams(layout.best_dir(directory))
   if best.selection() is not None:
     try:  # the pick of the run's best validation pass, if it made one
       return best.restore(params)
     finally:
       best.close()
+  train_cfg = TrainConfig.from_dict(stored["train"])  # stored minus the schedule: defaults fill it
+  tx = steps.make_optimizer(train_cfg, params, trainable_part(trained, train_cfg))
   ckpt = Checkpointer(layout.checkpoints_dir(directory), stored)
   state = ckpt.restore(steps.abstract_state(params, tx))
   ckpt.close()

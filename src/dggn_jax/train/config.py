@@ -57,7 +57,7 @@ class TrainConfig:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.optimizer not in ("adam", "sgd"):
       raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
-    if self.keep_best not in BEST_METRICS.get(self.stage, {}) and self.keep_best is not None:
+    if self.keep_best is not None and self.keep_best not in BEST_METRICS[self.stage]:
       raise ValueError(f"keep_best must be one of {sorted(BEST_METRICS[self.stage])} for the "
                        f"{self.stage} stage (or absent: the final state), got {self.keep_best!r}")
     if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
