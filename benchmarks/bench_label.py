@@ -51,6 +51,22 @@ def objects(limit: int | None, use_primitives: bool):
   return out[:limit], source
 
 
+def pooled(rows: list[dict]) -> dict:
+  """The objects together: all their timed grasps over all their timed seconds (MJX and C), and
+  the ratio of the two, i.e. the rates of labelling one of each object."""
+  mjx = sum(r["timed_grasps"] for r in rows) / sum(r["timed_grasps"] / r["mjx_grasps_per_s"] for r in rows)
+  c = (sum(r["c_timed_grasps"] for r in rows)
+       / sum(r["c_timed_grasps"] / r["c_all_cores_grasps_per_s"] for r in rows))
+  return {"mjx_grasps_per_s_pooled": mjx, "c_all_cores_grasps_per_s_pooled": c, "speedup_vs_c_pooled": mjx / c,
+          "agreement_pooled": sum(r["agreement"] * r["agreement_sample"] for r in rows)
+          / sum(r["agreement_sample"] for r in rows)}
+
+
+def warp_graph_mode(platform: str) -> str:
+  from dggn_jax.sim.warp import graph_mode_name
+  return graph_mode_name(platform) or "mujoco-mjx default"
+
+
 def main() -> int:
   ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
   ap.add_argument("--batch", type=int, default=8192)
@@ -78,6 +94,9 @@ def main() -> int:
   args = ap.parse_args()
   t_start = time.perf_counter()
 
+  if args.backend == "warp":
+    from dggn_jax.sim.warp import leave_gpu_memory_to_warp
+    leave_gpu_memory_to_warp()  # before jax.devices() starts the GPU backend
   import jax
   from dggn_jax.scene import ObjectPose
   from dggn_jax.sim.label import BatchLabeller
@@ -111,9 +130,12 @@ def main() -> int:
             "mjx_grasps_per_s_min": min(r["mjx_grasps_per_s"] for r in rs),
             "mjx_grasps_per_s_median": statistics.median(r["mjx_grasps_per_s"] for r in rs),
             "speedup_vs_c_min": min(r["speedup_vs_c_all_cores"] for r in rs),
-            "agreement_min": min(r["agreement"] for r in rs)}
+            "agreement_min": min(r["agreement"] for r in rs),
+            **pooled(rs)}
             for c in sorted({r["config"] for r in rows})
             for rs in [[r for r in rows if r["config"] == c]]},
+        "xla_client_preallocate": os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE"),
+        "warp_graph_mode": warp_graph_mode(devices[0].platform) if args.backend == "warp" else None,
         "rows": rows, "wall_s": time.perf_counter() - t_start}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

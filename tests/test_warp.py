@@ -98,3 +98,42 @@ def test_mismatched_mujoco_and_mjx_name_the_versions(box_trials, monkeypatch):
   monkeypatch.setattr(warp_mod.mjx, "put_model", put_model)
   with pytest.raises(ImportError, match=r"mujoco-mjx .*Warp backend does not work with mujoco .*nefm0dof"):
     WarpLabeller(box_trials[0], 4)
+
+
+def test_graph_mode_is_staged_on_a_gpu_and_can_be_chosen(monkeypatch):
+  import dggn_jax.sim.warp as warp_mod
+  from mujoco.mjx.warp import types as mjxw_types
+
+  monkeypatch.delenv(warp_mod.GRAPH_MODE_ENV, raising=False)
+  assert warp_mod.graph_mode_name("gpu") == "WARP_STAGED" == warp_mod.GPU_GRAPH_MODE
+  assert warp_mod.graph_mode_name("cpu") is None and warp_mod._graph_mode("cpu") == {}
+  monkeypatch.setenv(warp_mod.GRAPH_MODE_ENV, "NONE")
+  assert warp_mod._graph_mode("gpu") == {"graph_mode": mjxw_types.GraphMode.NONE}
+  monkeypatch.setenv(warp_mod.GRAPH_MODE_ENV, "STAGED")
+  with pytest.raises(ValueError, match=r"'STAGED' is not a Warp graph mode; use one of .*WARP_STAGED"):
+    warp_mod._graph_mode("cpu")
+
+
+def test_warp_processes_leave_gpu_memory_to_warp(monkeypatch):
+  """A fresh process turns JAX's preallocation off; a user's own choice, or a JAX already started
+  (this test process), is left alone."""
+  import os
+  import subprocess
+  import sys
+
+  from dggn_jax.sim.warp import leave_gpu_memory_to_warp
+
+  code = ("import os; from dggn_jax.sim.warp import leave_gpu_memory_to_warp as f; "
+          "print(f(), os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))")
+  env = {k: v for k, v in os.environ.items() if not k.startswith("XLA_PYTHON_CLIENT_")}
+  run = lambda extra: subprocess.run([sys.executable, "-c", code], env={**env, **extra}, capture_output=True,
+                                     text=True, check=True).stdout.split()[-2:]
+  assert run({}) == ["True", "false"]
+  assert run({"XLA_PYTHON_CLIENT_MEM_FRACTION": "0.5"}) == ["False", "None"]
+  for k in ("XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION"):
+    monkeypatch.delenv(k, raising=False)
+  import jax
+  jax.devices()  # started
+  assert not leave_gpu_memory_to_warp() and "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+  assert leave_gpu_memory_to_warp()

@@ -106,6 +106,9 @@ def parse_gripper(items):
 
 
 def run(args) -> int:
+  if args.backend == "warp":
+    from dggn_jax.sim.warp import leave_gpu_memory_to_warp
+    leave_gpu_memory_to_warp()
   from dggn_jax.sim.label import LabelJob, label_scenes
   from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
   settings = {"label": LABEL_SETTINGS, "reference": REFERENCE_SETTINGS}[args.settings]

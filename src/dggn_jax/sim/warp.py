@@ -28,7 +28,9 @@ raises an ImportError that says so when it is missing.
 
 from __future__ import annotations
 
+import os
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +59,50 @@ def _warp_available() -> bool:
   return True
 
 
+# MJX-Warp's CUDA-graph mode on a GPU. mujoco-mjx's default there, WARP, captures a graph for every
+# new set of buffer addresses of an FFI call, and a graph keeps what MuJoCo Warp allocates inside it:
+# over a phase's scan of steps that ran an H100 out of memory ("Failed to allocate 201326592 bytes",
+# batch 8192; 37748736 at batch 2048) with ~10 GB of the card in use. WARP_STAGED copies the
+# buffers into fixed staging buffers and replays one graph: 14.7K-35K grasps/s on the same card
+# (2026-12-22, benchmarks/results/label_warp_h100.json); NONE (no graphs) ran at 4.4K-6.1K.
+GPU_GRAPH_MODE = "WARP_STAGED"
+GRAPH_MODE_ENV = "DGGN_WARP_GRAPH_MODE"
+
+
+def graph_mode_name(platform: str) -> str | None:
+  """The graph mode the trial asks ``mjx.put_model`` for: ``$DGGN_WARP_GRAPH_MODE`` if set (NONE,
+  JAX, WARP, WARP_STAGED), else ``GPU_GRAPH_MODE`` on a GPU and MJX's own default (None) elsewhere."""
+  return os.environ.get(GRAPH_MODE_ENV) or (GPU_GRAPH_MODE if platform == "gpu" else None)
+
+
+def _graph_mode(platform: str) -> dict:
+  name = graph_mode_name(platform)
+  if name is None:
+    return {}
+  from mujoco.mjx.warp import types as mjxw_types
+  if not hasattr(mjxw_types.GraphMode, name):
+    raise ValueError(f"{GRAPH_MODE_ENV}={name!r} is not a Warp graph mode; use one of "
+                     f"{[g.name for g in mjxw_types.GraphMode]}")
+  return {"graph_mode": getattr(mjxw_types.GraphMode, name)}
+
+
+def leave_gpu_memory_to_warp() -> bool:
+  """Turns JAX's GPU memory preallocation off (XLA_PYTHON_CLIENT_PREALLOCATE=false) for a process
+  that will run MuJoCo Warp, which allocates its own memory beside JAX's pool; by default JAX takes
+  75 % of the card at start-up. Only possible before JAX starts its backends, and only when the
+  user has not chosen (either variable set); returns whether preallocation is off. Called by the
+  label and pipeline commands that use the Warp backend, and by ``WarpLabeller``."""
+  if os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() in ("false", "0"):
+    return True
+  if "XLA_PYTHON_CLIENT_PREALLOCATE" in os.environ or "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ:
+    return False
+  from jax._src import xla_bridge
+  if xla_bridge.backends_are_initialized():
+    return False
+  os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+  return True
+
+
 def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTACTS_PER_GRASP,
                     rows_per_grasp: int = ROWS_PER_GRASP) -> MjxTrial:
   """The trial model on MJX-Warp as an ``MjxTrial`` whose data templates hold ``batch`` worlds'
@@ -71,7 +117,7 @@ def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTAC
 
   def put(m):
     try:
-      model = mjx.put_model(m, impl="warp")
+      model = mjx.put_model(m, impl="warp", **_graph_mode(jax.default_backend()))
     except AttributeError as e:  # an MjModel field that this mujoco-mjx expects is not there
       raise ImportError(f"mujoco-mjx {package_version('mujoco-mjx')}'s Warp backend does not work with "
                         f"mujoco {package_version('mujoco')} ({e}); install a matching pair, e.g. "
@@ -193,6 +239,11 @@ class WarpLabeller:
                rows_per_grasp: int = ROWS_PER_GRASP, min_batch: int = MIN_BATCH):
     if batch_size < 1 or min_batch < 1:
       raise ValueError(f"batch_size and min_batch must be >= 1, got {batch_size}, {min_batch}")
+    if (not leave_gpu_memory_to_warp() and jax.default_backend() == "gpu"
+        and not {"XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION"} & set(os.environ)):
+      warnings.warn("JAX started on the GPU before the Warp labeller, preallocating 75 % of its memory; "
+                    "MuJoCo Warp allocates beside it and may run out. Set "
+                    "XLA_PYTHON_CLIENT_PREALLOCATE=false before starting Python.", stacklevel=2)
     self.batch_size = int(batch_size)
     self.contacts_per_grasp, self.rows_per_grasp = int(contacts_per_grasp), int(rows_per_grasp)
     self.sizes = batch_sizes(self.batch_size, min_batch)
