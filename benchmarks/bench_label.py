@@ -87,6 +87,10 @@ def main() -> int:
                        "dggn_jax.sim.warp.WarpLabeller; needs warp-lang)")
   ap.add_argument("--contacts-per-grasp", type=int, default=None,
                   help="warp: contact pool slots per grasp (default dggn_jax.sim.warp.CONTACTS_PER_GRASP)")
+  ap.add_argument("--group", type=int, default=0,
+                  help="with --backend warp: also label this many grasps of every object on one "
+                       "WarpGroupLabeller (one model for all the objects, as `dggn label` does; a "
+                       "vr101 scene holds 1,000), timed, and compared with the per-object labels")
   ap.add_argument("--out", default="benchmarks/results")
   ap.add_argument("--time-budget", type=float, default=480.0, help="stop adding objects after (s)")
   ap.add_argument("--extra", action="append", default=[],
@@ -136,14 +140,14 @@ def main() -> int:
             for rs in [[r for r in rows if r["config"] == c]]},
         "xla_client_preallocate": os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE"),
         "warp_graph_mode": warp_graph_mode(devices[0].platform) if args.backend == "warp" else None,
-        "rows": rows, "wall_s": time.perf_counter() - t_start}
+        "group": group, "rows": rows, "wall_s": time.perf_counter() - t_start}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"label_{device_name}{'_warp' if args.backend == 'warp' else ''}.json"
     path.write_text(json.dumps(summary, indent=2) + "\n")
     print(f"wrote {path}", flush=True)
 
-  rows = []
+  rows, group, members = [], None, []
   for (config, settings), (category, asset) in [(c, o) for o in objs for c in configs]:  # per object, every config
     if time.perf_counter() - t_start > args.time_budget:
       print(f"time budget reached; skipping {config} {category}", flush=True)
@@ -177,6 +181,8 @@ def main() -> int:
       res = labeller(actions)
       times.append(time.perf_counter() - t0)
     mjx_rate = timed / statistics.median(times)
+    if args.group and config == "label" and args.backend == "warp":
+      members.append((category, tm, asset, actions[:args.group], res["success"][:args.group]))
     if args.backend == "warp":
       phases = labeller.log[-1]["simulated"]
       pool = {k: labeller.log[-1][k] for k in ("batched", "peak_contacts", "pool_slots")}
@@ -227,8 +233,34 @@ def main() -> int:
     rows.append(row)
     print(json.dumps(row), flush=True)
     write(rows, complete=False)
+  if members:
+    group = group_run(members, args)
+    print("group", json.dumps(group), flush=True)
   write(rows, complete=True)
   return 0
+
+
+def group_run(members: list, args) -> dict:
+  """The objects' grasps on one WarpGroupLabeller: compile + first call, steady rate (median of
+  ``args.repeats``), and label equality with each object's own labeller on the same grasps."""
+  from dggn_jax.sim.warp import WarpGroupLabeller
+  cats, tms, assets, acts, own = zip(*members)
+  t0 = time.perf_counter()
+  lab = WarpGroupLabeller(list(tms), list(assets), args.batch)
+  res = lab(list(range(len(acts))), list(acts))
+  first = time.perf_counter() - t0
+  times = []
+  for _ in range(args.repeats):
+    t0 = time.perf_counter()
+    res = lab(list(range(len(acts))), list(acts))
+    times.append(time.perf_counter() - t0)
+  n = sum(len(a) for a in acts)
+  equal = [float(np.mean(r["success"] == o)) for r, o in zip(res, own)]
+  return {"objects": list(cats), "grasps_per_object": args.group, "grasps": n, "batch": args.batch,
+          "group_object_geoms": len(lab._tm.object_geoms), "compile_and_first_call_s": first,
+          "run_s": times, "grasps_per_s": n / statistics.median(times),
+          "labels_equal_to_per_object": dict(zip(cats, equal)), "simulated": lab.log[-1]["simulated"],
+          "peak_contacts": lab.log[-1]["peak_contacts"]}
 
 
 if __name__ == "__main__":

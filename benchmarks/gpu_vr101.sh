@@ -10,10 +10,19 @@
 # Returns $OUT/vr101.tgz (report, figures, stages.json, training logs) and $OUT/vr101_log.txt.
 # If the limit (LIMIT, default 540 s; the wheels install first, ~20 s) cuts the run short, the report stage runs alone on what exists.
 # Usage (device tool, carry .whl): bash benchmarks/gpu_vr101.sh [--set K=V ...]
-. benchmarks/device_env.sh
+# With MJX-Warp labels (LABEL_BACKEND=warp; warp-lang travels in two calls to one warm machine, see
+# benchmarks/device_warp.sh): first carry [".whl", ".wp/a"] and run
+# `TRAIN_LIMIT=0 PROJECTOR_LIMIT=0 RENDER_LIMIT=0 bash benchmarks/gpu_warp.sh first` (installs and
+# stashes, ~25 s), then within 30 s carry [".wp/b"] and run `LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh`.
+B=${LABEL_BACKEND:-mujoco}
+case "$B" in
+  mujoco) . benchmarks/device_env.sh ;;
+  warp) . benchmarks/device_warp.sh ;;
+  *) echo "LABEL_BACKEND must be mujoco or warp, got $B" >&2; exit 2 ;;
+esac
 W=runs/vr101
-DEFAULTS=(--set 'model.projector_impl="pallas"' --set 'label.job.backend="mujoco"'
-          --set 'eval_label.job.backend="mujoco"' --set shape.time_budget_s=120
+DEFAULTS=(--set 'model.projector_impl="pallas"' --set "label.job.backend=\"$B\""
+          --set "eval_label.job.backend=\"$B\"" --set shape.time_budget_s=120
           --set outcome.time_budget_s=50 --set baseline.time_budget_s=45 --set evaluate.batch=2048
           --set evaluate.azimuths=2 --set plan.repeats=4)
 timeout -k 10 ${LIMIT:-540} python -m dggn_jax.cli reproduce --recipe data_gen/vr_grasping_101.toml --workdir $W \

@@ -7,7 +7,8 @@
 #      training, projector and render benchmarks: TRAIN_LIMIT 100 s, PROJECTOR_LIMIT 130 s,
 #      RENDER_LIMIT 45 s, 0 skips; TRAIN_ARGS go to bench_train.py)
 #   2. carry [".wp/b"]:          bash benchmarks/gpu_warp.sh label   (bench_label --backend warp at
-#      batch 8192, 32,768 grasps per object, 400-grasp agreement; LABEL_LIMIT 330 s)
+#      batch 8192, 32,768 grasps per object, 400-grasp agreement, then GROUP (1,000) grasps of every
+#      object on one group model; LABEL_LIMIT 330 s)
 # Writes JSON under $OUT.
 case "$1" in
   first)
@@ -23,7 +24,7 @@ case "$1" in
   label)
     . benchmarks/device_warp.sh
     timeout -k 5 ${LABEL_LIMIT:-330} python benchmarks/bench_label.py --backend warp --batch ${BATCH:-8192} \
-      --grasps ${GRASPS:-32768} --repeats 1 --agree 400 --time-budget $(( ${LABEL_LIMIT:-330} - 110 )) --out $OUT 2>&1 \
+      --grasps ${GRASPS:-32768} --repeats 1 --agree 400 --group ${GROUP:-1000} --time-budget $(( ${LABEL_LIMIT:-330} - 110 )) --out $OUT 2>&1 \
       | grep -v "load on device\|iterations limit\|warn_overflow" | cut -c1-700 | tail -25
     date +%T ;;
   *) echo "usage: bash benchmarks/gpu_warp.sh first|label" >&2; exit 2 ;;

@@ -137,3 +137,54 @@ def test_warp_processes_leave_gpu_memory_to_warp(monkeypatch):
   assert not leave_gpu_memory_to_warp() and "XLA_PYTHON_CLIENT_PREALLOCATE" not in os.environ
   monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
   assert leave_gpu_memory_to_warp()
+
+
+@pytest.fixture(scope="module")
+def group_scenes():
+  """Three scenes: two different boxes (both named "box") and the first box again at another pose;
+  each with its own trial model and prepared grasps (``dggn label``'s seeds, perturbed by 1 cm /
+  5 deg)."""
+  from dggn_jax.scene import ObjectPose
+  from dggn_jax.sim.label import _prepare
+  from dggn_jax.sim.gripper import GripperSpec
+  from test_label import JOB, SCENES, SETTINGS
+
+  scenes = list(SCENES) + [("c", SCENES[0][1], ObjectPose((-0.03, 0.02, 0.0), (0.92, 0.0, 0.0, -0.39)))]
+  job = dataclasses.replace(JOB, backend="warp", pos_std=0.01, rot_std=0.09)  # near the seeds: some hold
+  prepared = [_prepare(sc, SETTINGS.replace(early_exit=True), 3, job, GripperSpec(), with_mjx=False) for sc in scenes]
+  return scenes, [p[1] for p in prepared], [p[0].actions for p in prepared]
+
+
+def test_group_model_labels_like_each_scene_own_model(group_scenes):
+  """One Warp model for three scenes (``WarpGroupLabeller``): the labels, rises and collision
+  verdicts of every scene's own model, with one compile for the group."""
+  from dggn_jax.sim.warp import WarpGroupLabeller, group_trial_model
+
+  scenes, tms, actions = group_scenes
+  gtm, tables = group_trial_model(tms, [sc[1] for sc in scenes])
+  assert len(gtm.object_geoms) == 2 * len(scenes[0][1].pieces)  # "a" and "c" share an object
+  assert tables["model"]["geom_pos"].shape == (3, gtm.mj_model.ngeom, 3)
+  group = WarpGroupLabeller(tms, [sc[1] for sc in scenes], 16, min_batch=4)
+  got = group([2, 0, 1], [actions[2], actions[0], actions[1]])
+  assert group.log[-1]["grasps"] == sum(len(a) for a in actions)
+  for k, res in zip([2, 0, 1], got):
+    own = WarpLabeller(tms[k], 16, min_batch=4)(actions[k])
+    for f in ("success", "in_collision", "valid"):
+      np.testing.assert_array_equal(res[f], own[f], err_msg=f"scene {k} {f}")
+    np.testing.assert_allclose(res["object_rise"], own["object_rise"], atol=1e-5)
+  assert all(r["success"].any() and not r["success"].all() for r in got)  # both outcomes in every scene
+
+
+def test_group_labeller_checks_its_input(group_scenes):
+  from dggn_jax.sim.warp import WarpGroupLabeller, group_trial_model
+
+  scenes, tms, actions = group_scenes
+  with pytest.raises(ValueError, match="one asset per trial model"):
+    group_trial_model(tms, [scenes[0][1]])
+  group = WarpGroupLabeller(tms[:2], [sc[1] for sc in scenes[:2]], 8)
+  with pytest.raises(ValueError, match=r"scene indices must be in \[0, 2\)"):
+    group([0, 2], actions[:2])
+  with pytest.raises(ValueError, match="2 scenes for 1 action sets"):
+    group([0, 1], actions[:1])
+  with pytest.raises(ValueError, match=r"\(N, 6\)"):
+    group([0], [actions[0][:, :5]])

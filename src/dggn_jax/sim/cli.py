@@ -166,10 +166,10 @@ def register(subparsers) -> None:
   p.add_argument("--backend", choices=BACKENDS, default="mjx",
                  help="mjx: batched MJX-JAX on the accelerator; mujoco: the same trial in C MuJoCo on "
                  "CPU processes (faster on a CPU-only machine); warp: MJX's Warp implementation "
-                 "(NVIDIA GPUs; needs pip install 'dggn_jax[warp]')")
+                 "(NVIDIA GPUs; needs pip install 'dggn_jax[warp]'), up to 16 objects per compiled model")
   p.add_argument("--processes", type=int, default=0,
                  help="CPU processes (0 = all cores): the trials with --backend mujoco, the seed "
-                 "sampling with --backend mjx")
+                 "sampling with --backend mjx or warp")
   p.add_argument("--gripper", nargs="+", metavar="KEY=VALUE",
                  help="the hand, over the standard 8 cm Franka-like one: GripperSpec fields, e.g. "
                  "--gripper max_opening=0.1 finger_force=60 (recorded in every shard; a recipe's "

@@ -60,7 +60,9 @@ class LabelJob:
   # ``processes`` CPU processes (default all cores) - on a CPU-only machine this is far faster
   # (measured here: MJX 2-16 grasps/s after a 30-110 s compile per object, C ~75-100/s per core).
   # "warp": MJX's Warp implementation (dggn_jax.sim.warp; needs warp-lang, NVIDIA GPU or Warp's
-  # CPU device), one scene after another in this process.
+  # CPU device) in this process, scenes in groups of up to warp.GROUP_OBJECTS objects on one
+  # model (one compile per group, batches filled across its scenes; seed sampling on
+  # ``processes`` CPU processes).
   # Perturbation of the seeds: the appendix's 5 cm and 20 degrees (Euler) by default.
   pos_std: float = POS_STD  # metres
   rot_std: float = ROT_STD  # radians
@@ -373,33 +375,37 @@ def _row_size(batch_size: int, ndev: int) -> int:
   return MJX_ROW if batch_size % MJX_ROW == 0 and MJX_ROW % ndev == 0 else batch_size
 
 
+def _prepared_in_pool(fn, args: list, procs: int, progress: bool) -> list:
+  """``fn`` (a scene's C MuJoCo / NumPy preparation) of every ``args``, on a spawned process pool
+  when there are several processes and enough scenes, kept off the GPU."""
+  import multiprocessing as mp
+  import os
+  if procs <= 1 or len(args) < POOL_MIN_SCENES:
+    return [fn(a) for a in args]
+  ctx = mp.get_context("spawn")
+  saved = os.environ.get("JAX_PLATFORMS")
+  os.environ["JAX_PLATFORMS"] = "cpu"  # workers only run C MuJoCo and NumPy: keep them off the GPU
+  try:
+    with ctx.Pool(min(procs, len(args))) as pool:
+      return list(tqdm(pool.imap(fn, args), total=len(args), desc="seeds", unit="scene",
+                       dynamic_ncols=True, disable=not progress, position=1, leave=False))
+  finally:
+    if saved is None:
+      os.environ.pop("JAX_PLATFORMS", None)
+    else:
+      os.environ["JAX_PLATFORMS"] = saved
+
+
 def _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, stats):
   """MJX: prepare every scene (C MuJoCo seeds, on a CPU process pool when there are several),
   then label all of them with one ``MultiSceneLabeller``, structure group after structure group,
   so every call is full and every group compiles once; a group's shards are yielded (written)
   as soon as it is done."""
-  import multiprocessing as mp
-  import os
   import jax
   from dggn_jax.sim.multi import MultiSceneLabeller, group_by_structure
   args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
   t0 = time.perf_counter()
-  if procs > 1 and len(todo) >= POOL_MIN_SCENES:
-    ctx = mp.get_context("spawn")
-    saved = os.environ.get("JAX_PLATFORMS")
-    os.environ["JAX_PLATFORMS"] = "cpu"  # workers only run C MuJoCo and NumPy: keep them off the GPU
-    try:
-      with ctx.Pool(min(procs, len(todo))) as pool:
-        prepared = list(tqdm(pool.imap(_prepare_mjx, args), total=len(args), desc="seeds",
-                             unit="scene", dynamic_ncols=True, disable=not progress,
-                             position=1, leave=False))
-    finally:
-      if saved is None:
-        os.environ.pop("JAX_PLATFORMS", None)
-      else:
-        os.environ["JAX_PLATFORMS"] = saved
-  else:
-    prepared = [_prepare_mjx(a) for a in args]
+  prepared = _prepared_in_pool(_prepare_mjx, args, procs, progress)
   devices = tuple(devices or jax.devices())
   row = _row_size(job.batch_size, len(devices))
   labeller = MultiSceneLabeller(row, max(1, job.batch_size // row), devices)
@@ -414,6 +420,35 @@ def _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, 
                           lambda idx, acts, chunk=chunk: labeller([trials[chunk[k]] for k in idx], acts))
       for i, res in zip(chunk, results):
         yield todo[i][1], _finish(prepared[i], res, settings, gripper, job, seed)
+
+
+def _prepare_warp(args) -> tuple:
+  return _prepare(*args, with_mjx=False)
+
+
+def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
+  """MJX-Warp: prepare every scene (C MuJoCo seeds, on a CPU process pool when there are several),
+  then label them in groups of up to ``warp.GROUP_OBJECTS`` distinct objects, each group on one
+  model (``warp.WarpGroupLabeller``: one compile per group, batches filled across its scenes);
+  a group's shards are yielded (written) as soon as it is done."""
+  from dggn_jax.sim.warp import GROUP_OBJECTS, WarpGroupLabeller, asset_key
+  args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
+  prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
+  groups, keys = [[]], set()
+  for i, (sc, _) in enumerate(todo):
+    key = asset_key(sc[1])
+    if key not in keys and len(keys) == GROUP_OBJECTS:
+      groups.append([])
+      keys = set()
+    keys.add(key)
+    groups[-1].append(i)
+  for group in groups:
+    labeller = WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
+                                 job.batch_size)
+    preps = [prepared[i][0] for i in group]
+    results = _simulate(preps, job, lambda idx, acts: labeller(list(idx), acts))
+    for i, res in zip(group, results):
+      yield todo[i][1], _finish(prepared[i][0], res, settings, gripper, job, seed)
 
 
 def _chunks(items: list, sizes: list[int], row: int, rows: int) -> list[list]:
@@ -442,6 +477,9 @@ def _labelled(todo, settings, seed, job, gripper, devices, progress=False, stats
   procs = job.processes or os.cpu_count() or 1
   if job.backend == "mjx":
     yield from _mjx_labelled(todo, settings, seed, job, gripper, devices, procs, progress, stats)
+    return
+  if job.backend == "warp" and len(todo) > 1:
+    yield from _warp_labelled(todo, settings, seed, job, gripper, procs, progress)
     return
   if procs == 1 or len(todo) < 2 or job.backend == "warp":  # warp: the GPU, from this process
     for scene, path in todo:

@@ -28,6 +28,7 @@ raises an ImportError that says so when it is missing.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 import warnings
@@ -172,36 +173,62 @@ def _usage(d) -> jax.Array:
   return jnp.stack([_pool(d)[0], jnp.max(d._impl.nefc)]).astype(jnp.int32)
 
 
-def _placement(mt: MjxTrial, actions):
-  finite, d = jax.vmap(lambda a: placed_check(mt, a))(actions)
+def _with_world(mt: MjxTrial, w: dict | None) -> MjxTrial:
+  """``mt`` with one grasp's model fields (``w["model"]``, ``w["check"]``: batched Model fields and
+  ``qpos0``, see ``group_trial_model``); ``mt`` itself when ``w`` is None. Under ``vmap`` the fields
+  carry the grasp axis, which MJX-Warp passes on as per-world Model fields."""
+  if w is None:
+    return mt
+
+  def put(m, f):
+    return m.replace(**{k: v for k, v in f.items() if k != "qpos0"})
+
+  return dataclasses.replace(mt, model=put(mt.model, w["model"]), check_model=put(mt.check_model, w["check"]),
+                             data0=mt.data0.replace(qpos=w["model"]["qpos0"]),
+                             check_data0=mt.check_data0.replace(qpos=w["check"]["qpos0"]))
+
+
+def _per_grasp(world):
+  """(tables, index) -> each grasp's rows of the tables (None: a one-object trial)."""
+  if world is None:
+    return None
+  tables, idx = world
+  return jax.tree.map(lambda t: t[idx], tables)
+
+
+def _placement(mt: MjxTrial, actions, world=None):
+  finite, d = jax.vmap(lambda a, w: placed_check(_with_world(mt, w), a))(actions, _per_grasp(world))
   _, dist, geom, _, _ = _pool(d)
   in_collision = _per_world(d, gripper_penetrations(mt, dist, geom), actions.shape[0])
   return {"finite": finite, "in_collision": in_collision}, _usage(d)
 
 
-def _close(mt: MjxTrial, actions):
-  d, ok, peak = jax.vmap(lambda a: closed(mt, a, _usage))(actions)
+def _close(mt: MjxTrial, actions, world=None):
+  d, ok, peak = jax.vmap(lambda a, w: closed(_with_world(mt, w), a, _usage))(actions, _per_grasp(world))
   out = {k: getattr(d, k) for k in _CARRIED}
   out.update(ok=ok, engaged=_pads_touch_object(mt, d, actions.shape[0]))
   return out, jnp.max(peak, 0)
 
 
-def _lift(mt: MjxTrial, inputs):
-  def one(x):
-    return lifted(mt, x["action"], TrialState(**{k: x[k] for k in STATE_FIELDS}), _usage)
+def _lift(mt: MjxTrial, inputs, world=None):
+  def one(x, w):
+    return lifted(_with_world(mt, w), x["action"], TrialState(**{k: x[k] for k in STATE_FIELDS}), _usage)
 
-  d, ok, rise, peak = jax.vmap(one)(inputs)
+  d, ok, rise, peak = jax.vmap(one)(inputs, _per_grasp(world))
   held = _pads_touch_object(mt, d, inputs["action"].shape[0])
   return {"ok": ok, "held": held, "rise": rise}, jnp.max(peak, 0)
 
 
-def _full(run, actions: np.ndarray, mt: MjxTrial) -> dict:
-  """The full trial's results: every grasp runs every phase (no early exit)."""
-  placed, = run("placement", [{"action": actions}])
-  closed, = run("close", [{"action": actions}])
-  lifted, = run("lift", [{"action": actions, **{k: closed[k] for k in STATE_FIELDS}}])
-  res = outcome(mt, placed["finite"], placed["in_collision"], lifted["ok"], lifted["held"], lifted["rise"])
-  return {k: np.asarray(getattr(res, k)) for k in RESULT_FIELDS}
+def _full(run, actions: list[np.ndarray], mt: MjxTrial) -> list[dict]:
+  """Per scene, the full trial's results: every grasp runs every phase (no early exit)."""
+  placed = run("placement", [{"action": a} for a in actions])
+  closed = run("close", [{"action": a} for a in actions])
+  lifted = run("lift", [{"action": a, **{k: c[k] for k in STATE_FIELDS}} for a, c in zip(actions, closed)])
+  out = []
+  for p, lf in zip(placed, lifted):
+    res = outcome(mt, p["finite"], p["in_collision"], lf["ok"], lf["held"], lf["rise"])
+    out.append({k: np.asarray(getattr(res, k)) for k in RESULT_FIELDS})
+  return out
 
 
 # One jitted program per phase for the process: trials whose models have the same structure and
@@ -280,27 +307,34 @@ class WarpLabeller:
 
   def _run(self, phase: str, inputs: list[dict]) -> list[dict]:
     """``multi._staged``'s runner: ``phase`` on each scene's inputs, in padded batches."""
+    return [self._phase(phase, x) for x in inputs]
+
+  def _phase(self, phase: str, x: dict, world: np.ndarray | None = None) -> dict:
+    """``phase`` on inputs ``x`` in padded batches; ``world``: each grasp's row of the group's
+    tables (``WarpGroupLabeller``), None for a one-object trial."""
     fn = self._fns[phase]
     keys = ("action",) + STATE_FIELDS if phase == "lift" else None
-    out = []
-    for x in inputs:
-      n = len(x["action"])
-      parts = []
-      for i in range(0, n, self.batch_size):
-        if keys:
-          chunk = {k: np.asarray(x[k])[i:i + self.batch_size] for k in keys}
-        else:
-          chunk = np.asarray(x["action"], np.float32)[i:i + self.batch_size]
-        m = min(self.batch_size, n - i)
-        size = next(b for b in self.sizes if b >= m)
-        res, peak = fn(self._trial(size), self._pad(phase, chunk, m, size) if m < size else chunk)
-        self._runs[phase] = self._runs.get(phase, 0) + size
-        self._check_room(phase, size, *(int(v) for v in np.asarray(peak)))
-        parts.append({k: np.asarray(v)[:m] for k, v in res.items()})
-      out.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts
-                 else self._empty(phase))
-      self._counts[phase] = self._counts.get(phase, 0) + n
-    return out
+    n = len(x["action"])
+    parts = []
+    for i in range(0, n, self.batch_size):
+      if keys:
+        chunk = {k: np.asarray(x[k])[i:i + self.batch_size] for k in keys}
+      else:
+        chunk = np.asarray(x["action"], np.float32)[i:i + self.batch_size]
+      m = min(self.batch_size, n - i)
+      size = next(b for b in self.sizes if b >= m)
+      if m < size:
+        chunk = self._pad(phase, chunk, m, size)
+      rows = None
+      if world is not None:  # padding runs as the chunk's first grasp's object
+        idx = world[i:i + self.batch_size]
+        rows = (self._tables, np.concatenate([idx, np.repeat(idx[:1], size - m)]).astype(np.int32))
+      res, peak = fn(self._trial(size), chunk, rows)
+      self._runs[phase] = self._runs.get(phase, 0) + size
+      self._check_room(phase, size, *(int(v) for v in np.asarray(peak)))
+      parts.append({k: np.asarray(v)[:m] for k, v in res.items()})
+    self._counts[phase] = self._counts.get(phase, 0) + n
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else self._empty(phase)
 
   def _check_room(self, phase: str, size: int, slots: int, rows: int) -> None:
     pool = size * self.contacts_per_grasp
@@ -314,18 +348,130 @@ class WarpLabeller:
           f"(WarpLabeller arguments) and run again.")
 
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
-    actions = np.asarray(actions, np.float32)
-    if actions.ndim != 2 or actions.shape[1] != 6:
-      raise ValueError(f"actions must be (N, 6), got {actions.shape}")
+    return self._label([_checked(actions)], self._run)[0]
+
+  def _label(self, actions: list[np.ndarray], run) -> list[dict]:
+    """Per scene, the trial's results: phase by phase with ``run`` (early exit or not); logged."""
     self._counts, self._runs, self._peak = {}, {}, (0, 0)
     t0 = time.perf_counter()
-    if self.trial.early_exit:
-      res = _staged(self._run, [actions], self.trial)[0]
-    else:
-      res = _full(self._run, actions, self.trial)
-    self.log.append({"grasps": len(actions), "simulated": dict(self._counts),
+    res = (_staged if self.trial.early_exit else _full)(run, actions, self.trial)
+    self.log.append({"grasps": sum(len(a) for a in actions), "simulated": dict(self._counts),
                      "batched": dict(self._runs), "peak_contacts": self._peak[0],
                      "pool_slots": self.batch_size * self.contacts_per_grasp,
                      "peak_rows_per_grasp": self._peak[1], "rows_per_grasp": self.rows_per_grasp,
                      "seconds": time.perf_counter() - t0})
     return res
+
+
+def _checked(actions) -> np.ndarray:
+  actions = np.asarray(actions, np.float32)
+  if actions.ndim != 2 or actions.shape[1] != 6:
+    raise ValueError(f"actions must be (N, 6), got {actions.shape}")
+  return actions
+
+
+# Where a group model parks the pieces of the objects a grasp is not about, in the object's frame:
+# 50 m above it, beyond every broad-phase bound of the gripper and the table.
+PARK_OFFSET = (0.0, 0.0, 50.0)
+# The per-grasp Model fields of a group (MuJoCo Warp takes them batched): what differs between the
+# one-object models of the group's scenes besides their meshes (the object body's mass and inertia,
+# the dofs' and bodies' inverse weights, the resting pose qpos0, the pieces' pose and friction).
+WORLD_FIELDS = ("geom_pos", "geom_friction", "body_mass", "body_inertia", "body_ipos", "body_iquat",
+                "body_invweight0", "body_subtreemass", "dof_invweight0", "qpos0")
+GROUP_OBJECTS = 16  # distinct objects per group model (dggn label --backend warp)
+
+
+def asset_key(asset) -> tuple:
+  """What makes two assets one object of a group model: name and collision pieces."""
+  import hashlib
+  h = hashlib.sha1()
+  for p in asset.pieces:
+    h.update(np.ascontiguousarray(p, np.float64).tobytes())
+  return asset.name, h.hexdigest()
+
+
+def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, dict]:
+  """One trial model for the scenes ``tms`` (their objects ``assets``): the object body holds the
+  pieces of every distinct object (``asset_key``), and per scene a row of per-grasp Model fields
+  (``WORLD_FIELDS`` of its own model and check model) that poses its object's pieces as its own
+  model does and parks the others at ``PARK_OFFSET``. A grasp run with its scene's row is the
+  grasp of that scene's own model (tested: the same labels and rises); the group compiles once.
+  Returns (group TrialModel, {"model": {field: (S, ...)}, "check": {...}})."""
+  import mujoco
+  from dggn_jax.objects.asset import ObjectAsset
+  from dggn_jax.sim.model import _index, trial_spec
+  if not tms or len(tms) != len(assets):
+    raise ValueError(f"need one asset per trial model, got {len(tms)} and {len(assets)}")
+  keys = [asset_key(a) for a in assets]
+  distinct = dict(zip(keys, assets))
+  first = list(distinct.values())
+  start = dict(zip(distinct, np.cumsum([0] + [len(a.pieces) for a in first[:-1]])))
+  settings, gripper = tms[0].settings, tms[0].gripper
+  if any(t.settings != settings or t.gripper != gripper for t in tms):
+    raise ValueError("a group's scenes must share trial settings and gripper")
+  group = ObjectAsset(name="group", category="group", visual_vertices=first[0].visual_vertices,
+                      visual_faces=first[0].visual_faces, pieces=tuple(p for a in first for p in a.pieces),
+                      mass=first[0].mass)
+  bare = settings.replace(piece_bins=())  # no fillers: the group's shape is its own
+  pose = tms[0].settled_pose
+
+  def compiled(palm):
+    m = trial_spec(group, pose, gripper, bare, palm_contacts=palm).compile()
+    settings.apply(m)
+    return m
+
+  model = compiled(settings.palm_contacts)
+  uncapped = settings.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
+  check = model if settings.palm_contacts and uncapped == settings else compiled(True)
+  gtm = dataclasses.replace(_index(model, check, gripper, settings, pose), settled_pose=pose)
+  obj = np.asarray(gtm.object_geoms)
+  if len(obj) != len(group.pieces):
+    raise ValueError(f"group model has {len(obj)} object geoms for {len(group.pieces)} pieces")
+
+  def row(single: mujoco.MjModel, own_geoms, g: mujoco.MjModel, asset) -> dict:
+    mine = obj[start[asset_key(asset)]:start[asset_key(asset)] + len(asset.pieces)]
+    theirs = np.asarray(own_geoms[:len(asset.pieces)])  # the asset's pieces come first (fillers after)
+    if g.nbody != single.nbody or g.nv != single.nv or g.nq != single.nq:
+      raise ValueError(f"{asset.name}: the group model's bodies/dofs differ from the scene's model")
+    if not np.allclose(g.geom_pos[mine], single.geom_pos[theirs], atol=1e-6):
+      raise ValueError(f"{asset.name}: its pieces sit elsewhere in the group model than in its own")
+    gp, gf = g.geom_pos.copy(), g.geom_friction.copy()
+    gp[obj] = PARK_OFFSET
+    gp[mine], gf[mine] = single.geom_pos[theirs], single.geom_friction[theirs]
+    out = {"geom_pos": gp, "geom_friction": gf}
+    out.update({f: getattr(single, f).copy() for f in WORLD_FIELDS if f not in out})
+    return {k: np.asarray(v, np.float32) for k, v in out.items()}
+
+  rows = {"model": [row(t.mj_model, t.object_geoms, model, a) for t, a in zip(tms, assets)],
+          "check": [row(t.check_model, t.object_geoms, check, a) for t, a in zip(tms, assets)]}
+  return gtm, {k: {f: np.stack([r[f] for r in v]) for f in WORLD_FIELDS} for k, v in rows.items()}
+
+
+class WarpGroupLabeller(WarpLabeller):
+  """Labels the grasps of many scenes on one MJX-Warp model (``group_trial_model``): one compile
+  for the group instead of one per object, and batches filled with grasps of every scene."""
+
+  def __init__(self, tms: list[TrialModel], assets: list, batch_size: int, **kw):
+    gtm, tables = group_trial_model(tms, assets)
+    super().__init__(gtm, batch_size, **kw)
+    self._tables = jax.device_put(tables)
+
+  def __call__(self, scenes: list[int], actions: list[np.ndarray]) -> list[dict]:
+    """Per scene ``scenes[j]`` (an index into the group's trial models), the results of
+    ``actions[j]``."""
+    actions = [_checked(a) for a in actions]
+    scenes = np.asarray(scenes, np.int32)
+    if len(scenes) != len(actions):
+      raise ValueError(f"{len(scenes)} scenes for {len(actions)} action sets")
+    num = len(jax.tree.leaves(self._tables)[0])
+    if len(scenes) and (scenes.min() < 0 or scenes.max() >= num):
+      raise ValueError(f"scene indices must be in [0, {num}), got {scenes.tolist()}")
+
+    def run(phase, inputs):
+      n = [len(x["action"]) for x in inputs]
+      cat = {k: np.concatenate([np.asarray(x[k]) for x in inputs]) for k in inputs[0]}
+      out = self._phase(phase, cat, np.repeat(scenes, n))
+      cuts = np.cumsum(n)[:-1]
+      return [dict(zip(out, parts)) for parts in zip(*(np.split(v, cuts) for v in out.values()))]
+
+    return self._label(actions, run)
