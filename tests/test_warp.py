@@ -188,3 +188,27 @@ def test_group_labeller_checks_its_input(group_scenes):
     group([0, 1], actions[:1])
   with pytest.raises(ValueError, match=r"\(N, 6\)"):
     group([0], [actions[0][:, :5]])
+
+
+def test_scene_executor_runs_warp_scenes_on_group_models(group_scenes, monkeypatch):
+  """The planner's executor with backend "warp": consecutive scenes grouped up to GROUP_OBJECTS
+  objects (here 2: all three scenes in one group), a call's rows of every scene labelled in one
+  group call, with the labels of that group's own labeller."""
+  import dggn_jax.sim.warp as warp_mod
+  from dggn_jax.sim.executor import SceneExecutor
+  from test_label import SETTINGS
+
+  scenes, tms, actions = group_scenes
+  monkeypatch.setattr(warp_mod, "GROUP_OBJECTS", 1)
+  assert warp_mod.group_scenes([sc[1] for sc in scenes]) == [[0], [1], [2]]
+  monkeypatch.setattr(warp_mod, "GROUP_OBJECTS", 2)
+  assert warp_mod.group_scenes([sc[1] for sc in scenes]) == [[0, 1, 2]]  # "c" is "a"'s object
+  assert warp_mod.group_scenes([scenes[0][1], scenes[1][1], scenes[1][1], scenes[0][1]]) == [[0, 1, 2, 3]]
+  ex = SceneExecutor(scenes, SETTINGS.replace(early_exit=True), backend="warp", batch_size=16)
+  idx = np.repeat(np.arange(3), [len(a) for a in actions])[::-1].copy()  # rows of all scenes, mixed
+  acts = np.concatenate(actions)[::-1].copy()
+  got = ex(idx, acts)
+  want = warp_mod.WarpGroupLabeller(tms, [sc[1] for sc in scenes], 16)([0, 1, 2], actions)
+  np.testing.assert_array_equal(got, np.concatenate([w["success"] for w in want])[::-1])
+  assert len({id(ex._warp_group(i)[0]) for i in range(3)}) == 1
+  np.testing.assert_array_equal(ex.run_scene(1, actions[1])["success"], want[1]["success"])

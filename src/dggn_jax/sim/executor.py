@@ -4,8 +4,8 @@
 scene's labels were made with) and runs a batch of (scene, action) rows, grouped by scene, on the
 chosen backend: ``mjx`` (``MultiSceneLabeller``: the rows of all scenes of one collision
 structure in full batches of one fixed shape, so one compiled program serves every planning step
-of every scene of that structure), ``warp`` (``dggn_jax.sim.warp.WarpLabeller``, one per scene)
-or ``mujoco`` (the same trial in C MuJoCo: in-process for small calls, else on one
+of every scene of that structure), ``warp`` (``dggn_jax.sim.warp.WarpGroupLabeller``: scenes in
+groups of up to ``GROUP_OBJECTS`` objects on one model, as ``dggn label`` runs them) or ``mujoco`` (the same trial in C MuJoCo: in-process for small calls, else on one
 ``ReferencePool`` of worker processes that holds every scene's model and lives as long as the
 executor, so a planner's step after step pays the workers' start-up once; ``close()`` ends it).
 """
@@ -42,9 +42,10 @@ class SceneExecutor:
     self.models: list[TrialModel] = [build_trial_model(asset, pose, gripper, settings)
                                      for _, asset, pose in scenes]
     self.scene_ids = [str(s[0]) for s in scenes]
+    self.assets = [s[1] for s in scenes]
     self._trials: list | None = None
     self._labeller = None
-    self._warp: dict = {}  # scene index -> WarpLabeller
+    self._warp: dict = {}  # scene index -> (its group's WarpGroupLabeller, its index in the group)
     self._pool: ReferencePool | None = None
     self._starter: threading.Thread | None = None
 
@@ -103,16 +104,25 @@ class SceneExecutor:
       self._labeller = MultiSceneLabeller(row, max(1, self.batch_size // row))
     return self._labeller
 
+  def _warp_group(self, i: int) -> tuple:
+    """(WarpGroupLabeller of scene ``i``'s group, its index there); the groups are made at the first
+    call: consecutive scenes, up to ``warp.GROUP_OBJECTS`` distinct objects each."""
+    if not self._warp:
+      from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
+      for group in group_scenes(self.assets):
+        labeller = WarpGroupLabeller([self.models[j] for j in group], [self.assets[j] for j in group],
+                                     self.batch_size)
+        self._warp.update({j: (labeller, k) for k, j in enumerate(group)})
+    return self._warp[i]
+
   def run_scene(self, i: int, actions: np.ndarray) -> dict[str, np.ndarray]:
     actions = np.asarray(actions, np.float64)
     if self.backend == "mjx":
       labeller = self._mjx()
       return labeller([self._trials[i]], [actions.astype(np.float32)])[0]
     if self.backend == "warp":
-      if i not in self._warp:
-        from dggn_jax.sim.warp import WarpLabeller
-        self._warp[i] = WarpLabeller(self.models[i], self.batch_size)
-      return self._warp[i](actions.astype(np.float32))
+      labeller, k = self._warp_group(i)
+      return labeller([k], [actions.astype(np.float32)])[0]
     if self._pooled(len(actions)):
       return self._reference_pool()(actions, i)
     return reference_trials(self.models[i], actions)
@@ -136,6 +146,16 @@ class SceneExecutor:
       return out
     scenes = [int(i) for i in np.unique(scene_index)]
     rows = [np.flatnonzero(scene_index == i) for i in scenes]
+    if self.backend == "warp":  # a group's scenes in one labeller call
+      by_group: dict = {}
+      for i, r in zip(scenes, rows):
+        labeller, k = self._warp_group(i)
+        by_group.setdefault(id(labeller), (labeller, []))[1].append((k, r))
+      for labeller, mine in by_group.values():
+        res = labeller([k for k, _ in mine], [actions[r].astype(np.float32) for _, r in mine])
+        for (_, r), res_i in zip(mine, res):
+          out[r] = np.asarray(res_i["success"], bool)
+      return out
     if self.backend == "mujoco" and self._pooled(len(actions)):
       # every scene's rows on the pool at once (a step of many searches keeps every core busy)
       res = self._reference_pool().run_many([(i, actions[r]) for i, r in zip(scenes, rows)])

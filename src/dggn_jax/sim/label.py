@@ -431,18 +431,10 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
   then label them in groups of up to ``warp.GROUP_OBJECTS`` distinct objects, each group on one
   model (``warp.WarpGroupLabeller``: one compile per group, batches filled across its scenes);
   a group's shards are yielded (written) as soon as it is done."""
-  from dggn_jax.sim.warp import GROUP_OBJECTS, WarpGroupLabeller, asset_key
+  from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
   args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
   prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
-  groups, keys = [[]], set()
-  for i, (sc, _) in enumerate(todo):
-    key = asset_key(sc[1])
-    if key not in keys and len(keys) == GROUP_OBJECTS:
-      groups.append([])
-      keys = set()
-    keys.add(key)
-    groups[-1].append(i)
-  for group in groups:
+  for group in group_scenes([sc[1] for sc, _ in todo]):
     labeller = WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
                                  job.batch_size)
     preps = [prepared[i][0] for i in group]

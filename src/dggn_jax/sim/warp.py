@@ -390,6 +390,20 @@ def asset_key(asset) -> tuple:
   return asset.name, h.hexdigest()
 
 
+def group_scenes(assets: list) -> list[list[int]]:
+  """Scene indices in groups for ``WarpGroupLabeller``: consecutive scenes, a new group when one
+  would hold more than ``GROUP_OBJECTS`` distinct objects."""
+  groups, keys = [], set()
+  for i, asset in enumerate(assets):
+    key = asset_key(asset)
+    if not groups or key not in keys and len(keys) == GROUP_OBJECTS:
+      groups.append([])
+      keys = set()
+    keys.add(key)
+    groups[-1].append(i)
+  return groups
+
+
 def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, dict]:
   """One trial model for the scenes ``tms`` (their objects ``assets``): the object body holds the
   pieces of every distinct object (``asset_key``), and per scene a row of per-grasp Model fields
