@@ -141,17 +141,21 @@ def test_warp_processes_leave_gpu_memory_to_warp(monkeypatch):
 
 @pytest.fixture(scope="module")
 def group_scenes():
-  """Three scenes: two different boxes (both named "box") and the first box again at another pose;
-  each with its own trial model and prepared grasps (``dggn label``'s seeds, perturbed by 1 cm /
+  """Three scenes: two different boxes (both named "box"; other mass and friction) and the first box
+  again, upside down (so the group parks the second box's pieces under the table); each with its own trial model and prepared grasps (``dggn label``'s seeds, perturbed by 1 cm /
   5 deg)."""
   from dggn_jax.scene import ObjectPose
   from dggn_jax.sim.label import _prepare
   from dggn_jax.sim.gripper import GripperSpec
   from test_label import JOB, SCENES, SETTINGS
 
-  scenes = list(SCENES) + [("c", SCENES[0][1], ObjectPose((-0.03, 0.02, 0.0), (0.92, 0.0, 0.0, -0.39)))]
+  (a, box, pose_a), (b, box_b, pose_b) = SCENES
+  box_b = dataclasses.replace(box_b, mass=0.5, friction=0.6)  # mass and friction differ too
+  upside_down = ObjectPose((-0.03, 0.02, 0.0), (0.0, 0.92, -0.39, 0.0))  # tipped: parked pieces below the table
+  scenes = [(a, box, pose_a), (b, box_b, pose_b), ("c", box, upside_down)]
   job = dataclasses.replace(JOB, backend="warp", pos_std=0.01, rot_std=0.09)  # near the seeds: some hold
-  prepared = [_prepare(sc, SETTINGS.replace(early_exit=True), 3, job, GripperSpec(), with_mjx=False) for sc in scenes]
+  settings = SETTINGS.replace(early_exit=True, palm_contacts=False)  # as the preset: a separate check model
+  prepared = [_prepare(sc, settings, 3, job, GripperSpec(), with_mjx=False) for sc in scenes]
   return scenes, [p[1] for p in prepared], [p[0].actions for p in prepared]
 
 
@@ -188,6 +192,7 @@ def test_group_labeller_checks_its_input(group_scenes):
     group([0, 1], actions[:1])
   with pytest.raises(ValueError, match=r"\(N, 6\)"):
     group([0], [actions[0][:, :5]])
+  assert group([], []) == []  # a round of balanced drawing with nothing left to draw
 
 
 def test_scene_executor_runs_warp_scenes_on_group_models(group_scenes, monkeypatch):
@@ -204,7 +209,7 @@ def test_scene_executor_runs_warp_scenes_on_group_models(group_scenes, monkeypat
   monkeypatch.setattr(warp_mod, "GROUP_OBJECTS", 2)
   assert warp_mod.group_scenes([sc[1] for sc in scenes]) == [[0, 1, 2]]  # "c" is "a"'s object
   assert warp_mod.group_scenes([scenes[0][1], scenes[1][1], scenes[1][1], scenes[0][1]]) == [[0, 1, 2, 3]]
-  ex = SceneExecutor(scenes, SETTINGS.replace(early_exit=True), backend="warp", batch_size=16)
+  ex = SceneExecutor(scenes, SETTINGS.replace(early_exit=True, palm_contacts=False), backend="warp", batch_size=16)
   idx = np.repeat(np.arange(3), [len(a) for a in actions])[::-1].copy()  # rows of all scenes, mixed
   acts = np.concatenate(actions)[::-1].copy()
   got = ex(idx, acts)

@@ -45,7 +45,8 @@ class SceneExecutor:
     self.assets = [s[1] for s in scenes]
     self._trials: list | None = None
     self._labeller = None
-    self._warp: dict = {}  # scene index -> (its group's WarpGroupLabeller, its index in the group)
+    self._warp_groups: list | None = None  # backend "warp": scene indices per group
+    self._warp: dict = {}  # group index -> its WarpGroupLabeller
     self._pool: ReferencePool | None = None
     self._starter: threading.Thread | None = None
 
@@ -105,15 +106,18 @@ class SceneExecutor:
     return self._labeller
 
   def _warp_group(self, i: int) -> tuple:
-    """(WarpGroupLabeller of scene ``i``'s group, its index there); the groups are made at the first
-    call: consecutive scenes, up to ``warp.GROUP_OBJECTS`` distinct objects each."""
-    if not self._warp:
-      from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
-      for group in group_scenes(self.assets):
-        labeller = WarpGroupLabeller([self.models[j] for j in group], [self.assets[j] for j in group],
-                                     self.batch_size)
-        self._warp.update({j: (labeller, k) for k, j in enumerate(group)})
-    return self._warp[i]
+    """(WarpGroupLabeller of scene ``i``'s group, its index there). The groups (consecutive
+    scenes, up to ``warp.GROUP_OBJECTS`` distinct objects each) are cut at the first call; a
+    group's labeller (its model and contact pool on the device) is built when first needed."""
+    from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
+    if self._warp_groups is None:
+      self._warp_groups = group_scenes(self.assets)
+    g, k = next((g, group.index(i)) for g, group in enumerate(self._warp_groups) if i in group)
+    if g not in self._warp:
+      group = self._warp_groups[g]
+      self._warp[g] = WarpGroupLabeller([self.models[j] for j in group], [self.assets[j] for j in group],
+                                        self.batch_size)
+    return self._warp[g], k
 
   def run_scene(self, i: int, actions: np.ndarray) -> dict[str, np.ndarray]:
     actions = np.asarray(actions, np.float64)

@@ -371,12 +371,16 @@ def _checked(actions) -> np.ndarray:
 
 
 # Where a group model parks the pieces of the objects a grasp is not about, in the object's frame:
-# 50 m above it, beyond every broad-phase bound of the gripper and the table.
+# 50 m from it, beyond every bounding box of the gripper; and their bounding radius in that grasp,
+# negative, so that MuJoCo Warp's plane filter (centre distance <= radius + margins) drops their
+# pairs with the table in any orientation of the object (tipped over, the parked pieces would
+# otherwise be under the infinite plane). Their gripper pairs fail the box filter.
 PARK_OFFSET = (0.0, 0.0, 50.0)
+PARK_RBOUND = -1000.0
 # The per-grasp Model fields of a group (MuJoCo Warp takes them batched): what differs between the
 # one-object models of the group's scenes besides their meshes (the object body's mass and inertia,
 # the dofs' and bodies' inverse weights, the resting pose qpos0, the pieces' pose and friction).
-WORLD_FIELDS = ("geom_pos", "geom_friction", "body_mass", "body_inertia", "body_ipos", "body_iquat",
+WORLD_FIELDS = ("geom_pos", "geom_rbound", "geom_friction", "body_mass", "body_inertia", "body_ipos", "body_iquat",
                 "body_invweight0", "body_subtreemass", "dof_invweight0", "qpos0")
 GROUP_OBJECTS = 16  # distinct objects per group model (dggn label --backend warp)
 
@@ -429,14 +433,14 @@ def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, 
   bare = settings.replace(piece_bins=())  # no fillers: the group's shape is its own
   pose = tms[0].settled_pose
 
-  def compiled(palm):
-    m = trial_spec(group, pose, gripper, bare, palm_contacts=palm).compile()
+  def compiled(s, palm):  # as build_trial_model compiles its model and its check model
+    m = trial_spec(group, pose, gripper, s, palm_contacts=palm).compile()
     settings.apply(m)
     return m
 
-  model = compiled(settings.palm_contacts)
-  uncapped = settings.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
-  check = model if settings.palm_contacts and uncapped == settings else compiled(True)
+  model = compiled(bare, settings.palm_contacts)
+  uncapped = bare.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
+  check = model if settings.palm_contacts and uncapped == bare else compiled(uncapped, True)
   gtm = dataclasses.replace(_index(model, check, gripper, settings, pose), settled_pose=pose)
   obj = np.asarray(gtm.object_geoms)
   if len(obj) != len(group.pieces):
@@ -449,10 +453,10 @@ def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, 
       raise ValueError(f"{asset.name}: the group model's bodies/dofs differ from the scene's model")
     if not np.allclose(g.geom_pos[mine], single.geom_pos[theirs], atol=1e-6):
       raise ValueError(f"{asset.name}: its pieces sit elsewhere in the group model than in its own")
-    gp, gf = g.geom_pos.copy(), g.geom_friction.copy()
-    gp[obj] = PARK_OFFSET
-    gp[mine], gf[mine] = single.geom_pos[theirs], single.geom_friction[theirs]
-    out = {"geom_pos": gp, "geom_friction": gf}
+    gp, gr, gf = g.geom_pos.copy(), g.geom_rbound.copy(), g.geom_friction.copy()
+    gp[obj], gr[obj] = PARK_OFFSET, PARK_RBOUND
+    gp[mine], gr[mine], gf[mine] = single.geom_pos[theirs], single.geom_rbound[theirs], single.geom_friction[theirs]
+    out = {"geom_pos": gp, "geom_rbound": gr, "geom_friction": gf}
     out.update({f: getattr(single, f).copy() for f in WORLD_FIELDS if f not in out})
     return {k: np.asarray(v, np.float32) for k, v in out.items()}
 
@@ -477,6 +481,8 @@ class WarpGroupLabeller(WarpLabeller):
     scenes = np.asarray(scenes, np.int32)
     if len(scenes) != len(actions):
       raise ValueError(f"{len(scenes)} scenes for {len(actions)} action sets")
+    if not actions:
+      return []
     num = len(jax.tree.leaves(self._tables)[0])
     if len(scenes) and (scenes.min() < 0 or scenes.max() >= num):
       raise ValueError(f"scene indices must be in [0, {num}), got {scenes.tolist()}")
