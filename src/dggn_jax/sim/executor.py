@@ -46,6 +46,7 @@ class SceneExecutor:
     self._trials: list | None = None
     self._labeller = None
     self._warp_groups: list | None = None  # backend "warp": scene indices per group
+    self._warp_slot: dict = {}  # scene index -> (its group, its index there)
     self._warp: dict = {}  # group index -> its WarpGroupLabeller
     self._pool: ReferencePool | None = None
     self._starter: threading.Thread | None = None
@@ -112,7 +113,8 @@ class SceneExecutor:
     from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
     if self._warp_groups is None:
       self._warp_groups = group_scenes(self.assets)
-    g, k = next((g, group.index(i)) for g, group in enumerate(self._warp_groups) if i in group)
+      self._warp_slot = {j: (g, k) for g, group in enumerate(self._warp_groups) for k, j in enumerate(group)}
+    g, k = self._warp_slot[i]
     if g not in self._warp:
       group = self._warp_groups[g]
       self._warp[g] = WarpGroupLabeller([self.models[j] for j in group], [self.assets[j] for j in group],

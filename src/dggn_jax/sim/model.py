@@ -127,6 +127,22 @@ def _index(model: mujoco.MjModel, check_model: mujoco.MjModel, gripper: GripperS
       table_geom=int(geom("table")), settled_pose=settled)
 
 
+def compile_trial_models(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec,
+                         settings: TrialSettings) -> tuple[mujoco.MjModel, mujoco.MjModel]:
+  """(dynamics model, check model) of the trial scene, ``settings``' physics options written in.
+  The check model is the dynamics model itself unless the latter lacks palm contacts or has a
+  contact cap: the placement check sees every pair, uncut (see TrialModel)."""
+  model = trial_spec(asset, pose, gripper, settings,
+                     palm_contacts=settings.palm_contacts).compile()
+  settings.apply(model)
+  check = model
+  uncapped = settings.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
+  if not settings.palm_contacts or uncapped != settings:
+    check = trial_spec(asset, pose, gripper, uncapped, palm_contacts=True).compile()
+    settings.apply(check)
+  return model, check
+
+
 def build_trial_model(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec = GripperSpec(),
                       settings: TrialSettings = TrialSettings()) -> TrialModel:
   """Compile the trial model and settle the static scene (``settings.settle_steps`` of C MuJoCo).
@@ -135,14 +151,7 @@ def build_trial_model(asset: ObjectAsset, pose: ObjectPose, gripper: GripperSpec
   ``qpos0`` (so ``mj_resetData`` / ``mjx.make_data`` start every trial from the static scene).
   Raises ValueError if the object does not come to rest (it fell off, or keeps moving).
   """
-  model = trial_spec(asset, pose, gripper, settings,
-                     palm_contacts=settings.palm_contacts).compile()
-  settings.apply(model)
-  check = model
-  uncapped = settings.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
-  if not settings.palm_contacts or uncapped != settings:  # the check sees every pair, uncut
-    check = trial_spec(asset, pose, gripper, uncapped, palm_contacts=True).compile()
-    settings.apply(check)
+  model, check = compile_trial_models(asset, pose, gripper, settings)
   tm = _index(model, check, gripper, settings, pose)
   data = mujoco.MjData(model)
   for _ in range(int(settings.settle_steps)):

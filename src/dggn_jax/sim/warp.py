@@ -91,14 +91,19 @@ def leave_gpu_memory_to_warp() -> bool:
   """Turns JAX's GPU memory preallocation off (XLA_PYTHON_CLIENT_PREALLOCATE=false) for a process
   that will run MuJoCo Warp, which allocates its own memory beside JAX's pool; by default JAX takes
   75 % of the card at start-up. Only possible before JAX starts its backends, and only when the
-  user has not chosen (either variable set); returns whether preallocation is off. Called by the
-  label and pipeline commands that use the Warp backend, and by ``WarpLabeller``."""
+  user has not chosen (either variable set); returns whether preallocation is off, and warns when
+  JAX already took the GPU's memory. Called by the label and pipeline commands that use the Warp
+  backend, and by ``WarpLabeller``."""
   if os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() in ("false", "0"):
     return True
   if "XLA_PYTHON_CLIENT_PREALLOCATE" in os.environ or "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ:
     return False
   from jax._src import xla_bridge
   if xla_bridge.backends_are_initialized():
+    if jax.default_backend() == "gpu":
+      warnings.warn("JAX started on the GPU before the Warp labeller, preallocating 75 % of its memory; "
+                    "MuJoCo Warp allocates beside it and may run out. Set "
+                    "XLA_PYTHON_CLIENT_PREALLOCATE=false before starting Python.", stacklevel=2)
     return False
   os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
   return True
@@ -266,11 +271,7 @@ class WarpLabeller:
                rows_per_grasp: int = ROWS_PER_GRASP, min_batch: int = MIN_BATCH):
     if batch_size < 1 or min_batch < 1:
       raise ValueError(f"batch_size and min_batch must be >= 1, got {batch_size}, {min_batch}")
-    if (not leave_gpu_memory_to_warp() and jax.default_backend() == "gpu"
-        and not {"XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION"} & set(os.environ)):
-      warnings.warn("JAX started on the GPU before the Warp labeller, preallocating 75 % of its memory; "
-                    "MuJoCo Warp allocates beside it and may run out. Set "
-                    "XLA_PYTHON_CLIENT_PREALLOCATE=false before starting Python.", stacklevel=2)
+    leave_gpu_memory_to_warp()
     self.batch_size = int(batch_size)
     self.contacts_per_grasp, self.rows_per_grasp = int(contacts_per_grasp), int(rows_per_grasp)
     self.sizes = batch_sizes(self.batch_size, min_batch)
@@ -417,7 +418,7 @@ def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, 
   Returns (group TrialModel, {"model": {field: (S, ...)}, "check": {...}})."""
   import mujoco
   from dggn_jax.objects.asset import ObjectAsset
-  from dggn_jax.sim.model import _index, trial_spec
+  from dggn_jax.sim.model import _index, compile_trial_models
   if not tms or len(tms) != len(assets):
     raise ValueError(f"need one asset per trial model, got {len(tms)} and {len(assets)}")
   keys = [asset_key(a) for a in assets]
@@ -430,24 +431,16 @@ def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, 
   group = ObjectAsset(name="group", category="group", visual_vertices=first[0].visual_vertices,
                       visual_faces=first[0].visual_faces, pieces=tuple(p for a in first for p in a.pieces),
                       mass=first[0].mass)
-  bare = settings.replace(piece_bins=())  # no fillers: the group's shape is its own
   pose = tms[0].settled_pose
-
-  def compiled(s, palm):  # as build_trial_model compiles its model and its check model
-    m = trial_spec(group, pose, gripper, s, palm_contacts=palm).compile()
-    settings.apply(m)
-    return m
-
-  model = compiled(bare, settings.palm_contacts)
-  uncapped = bare.replace(max_contact_points=-1, max_geom_pairs=-1, max_plane_pairs=-1)
-  check = model if settings.palm_contacts and uncapped == bare else compiled(uncapped, True)
+  # no fillers (piece_bins): the group's shape is its own
+  model, check = compile_trial_models(group, pose, gripper, settings.replace(piece_bins=()))
   gtm = dataclasses.replace(_index(model, check, gripper, settings, pose), settled_pose=pose)
   obj = np.asarray(gtm.object_geoms)
   if len(obj) != len(group.pieces):
     raise ValueError(f"group model has {len(obj)} object geoms for {len(group.pieces)} pieces")
 
-  def row(single: mujoco.MjModel, own_geoms, g: mujoco.MjModel, asset) -> dict:
-    mine = obj[start[asset_key(asset)]:start[asset_key(asset)] + len(asset.pieces)]
+  def row(single: mujoco.MjModel, own_geoms, g: mujoco.MjModel, asset, key) -> dict:
+    mine = obj[start[key]:start[key] + len(asset.pieces)]
     theirs = np.asarray(own_geoms[:len(asset.pieces)])  # the asset's pieces come first (fillers after)
     if g.nbody != single.nbody or g.nv != single.nv or g.nq != single.nq:
       raise ValueError(f"{asset.name}: the group model's bodies/dofs differ from the scene's model")
@@ -460,8 +453,8 @@ def group_trial_model(tms: list[TrialModel], assets: list) -> tuple[TrialModel, 
     out.update({f: getattr(single, f).copy() for f in WORLD_FIELDS if f not in out})
     return {k: np.asarray(v, np.float32) for k, v in out.items()}
 
-  rows = {"model": [row(t.mj_model, t.object_geoms, model, a) for t, a in zip(tms, assets)],
-          "check": [row(t.check_model, t.object_geoms, check, a) for t, a in zip(tms, assets)]}
+  rows = {"model": [row(t.mj_model, t.object_geoms, model, a, k) for t, a, k in zip(tms, assets, keys)],
+          "check": [row(t.check_model, t.object_geoms, check, a, k) for t, a, k in zip(tms, assets, keys)]}
   return gtm, {k: {f: np.stack([r[f] for r in v]) for f in WORLD_FIELDS} for k, v in rows.items()}
 
 
@@ -473,6 +466,7 @@ class WarpGroupLabeller(WarpLabeller):
     gtm, tables = group_trial_model(tms, assets)
     super().__init__(gtm, batch_size, **kw)
     self._tables = jax.device_put(tables)
+    self._num_scenes = len(tms)
 
   def __call__(self, scenes: list[int], actions: list[np.ndarray]) -> list[dict]:
     """Per scene ``scenes[j]`` (an index into the group's trial models), the results of
@@ -483,9 +477,8 @@ class WarpGroupLabeller(WarpLabeller):
       raise ValueError(f"{len(scenes)} scenes for {len(actions)} action sets")
     if not actions:
       return []
-    num = len(jax.tree.leaves(self._tables)[0])
-    if len(scenes) and (scenes.min() < 0 or scenes.max() >= num):
-      raise ValueError(f"scene indices must be in [0, {num}), got {scenes.tolist()}")
+    if scenes.min() < 0 or scenes.max() >= self._num_scenes:
+      raise ValueError(f"scene indices must be in [0, {self._num_scenes}), got {scenes.tolist()}")
 
     def run(phase, inputs):
       n = [len(x["action"]) for x in inputs]
