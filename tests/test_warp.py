@@ -139,6 +139,25 @@ def test_warp_processes_leave_gpu_memory_to_warp(monkeypatch):
   assert leave_gpu_memory_to_warp()
 
 
+def test_a_warp_recipe_run_turns_preallocation_off_before_jax_starts(tmp_path):
+  """`dggn reproduce` with a Warp label section: loading and checking the recipe (which builds the
+  planners) and setting up the pipeline leave JAX's backends unstarted, so the pipeline can still turn
+  preallocation off (on the H100 a planner's jnp constant once started JAX first, preallocating 75 %
+  of the card, and MuJoCo Warp then failed to allocate 24 MiB in the label stage)."""
+  import os
+  import subprocess
+  import sys
+
+  code = ("import os, sys; from jax._src import xla_bridge as xb; from dggn_jax.recipe import load_recipe; "
+          "from dggn_jax.pipeline import Pipeline; "
+          "r = load_recipe('quickstart', ['label.job.backend=\"warp\"']); Pipeline(r, sys.argv[1]); "
+          "print(xb.backends_are_initialized(), os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))")
+  env = {k: v for k, v in os.environ.items() if not k.startswith("XLA_PYTHON_CLIENT_")}
+  out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], env=env, capture_output=True,
+                       text=True, check=True).stdout.split()[-2:]
+  assert out == ["False", "false"]
+
+
 @pytest.fixture(scope="module")
 def group_scenes():
   """Three scenes: two different boxes (both named "box"; other mass and friction) and the first box

@@ -196,8 +196,10 @@ def random_directions(num_directions: int = 10, step_pos: float = STEP_POS,
     step_rot: rotation step, radians (default 5 deg).
   """
   k = _positive_int("num_directions", num_directions)
-  scale = jnp.asarray([_positive_float("step_pos", step_pos)] * 3
-                      + [_positive_float("step_rot", step_rot)] * 3)
+  # NumPy, not jnp: building a planner (the recipe check does) must not start JAX's backends, or a
+  # Warp run could no longer turn JAX's GPU preallocation off (sim.warp.leave_gpu_memory_to_warp)
+  scale = np.asarray([_positive_float("step_pos", step_pos)] * 3
+                     + [_positive_float("step_rot", step_rot)] * 3)
 
   def init(initial_action):
     action = _as_action(initial_action)
