@@ -51,3 +51,26 @@ def test_more_data_counts_every_call_of_every_stage(tmp_path, monkeypatch):
             "train_dggn": {"seconds": 12.25}}
   layout.stages_file(tmp_path).write_text(json.dumps(stages))
   assert more_data.stage_seconds(tmp_path) == 55.2  # 43 + 12.25, to a tenth
+
+
+def test_compare_runs_puts_runs_side_by_side(tmp_path, monkeypatch, capsys):
+  import json
+  compare = _load(EXPERIMENTS / "compare_runs.py", monkeypatch)
+  for name, acc in (("a", 61.0), ("b", 64.5)):
+    (tmp_path / name / "results").mkdir(parents=True)
+    ev = {"eval_grasps": {"cup": 1000, "mug": 200},
+          "outcome": {m: {"30.0": {"all": acc + 1}, "15.0": {"all": acc}} for m in ("baseline", "dggn")},
+          "shape": {"test": {"voxel_iou": 0.25}}}
+    plan = {"tables": {"cem": {m: {"all": acc - 10} for m in ("baseline", "dggn")}}}
+    (tmp_path / name / "results" / "evaluation.json").write_text(json.dumps(ev))
+    (tmp_path / name / "planning.json").write_text(json.dumps(plan))  # a results folder's layout
+  out = tmp_path / "runs.md"
+  assert compare.main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]) == 0
+  lines = capsys.readouterr().out.splitlines()
+  assert lines[2] == "| evaluation grasps | 1,200 | 1,200 |"
+  assert lines[3] == "| baseline CNN accuracy at 15 deg (%) | 61.00 | 64.50 |"  # elevations in order
+  assert lines[4] == "| baseline CNN accuracy at 30 deg (%) | 62.00 | 65.50 |"
+  assert "| DGGN + cem success (%) | 51.00 | 54.50 |" in lines
+  assert out.read_text().startswith("Made by `python experiments/compare_runs.py ")
+  assert compare.main([str(tmp_path / "a"), str(tmp_path / "missing")]) == 2
+  assert "missing: no evaluation.json" in capsys.readouterr().err
