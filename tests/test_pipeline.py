@@ -94,10 +94,25 @@ def test_paper_recipe_is_the_paper_scale():
     ({"plan": {"planners": []}}, r"\[plan\] planners is empty"),
     ({"plan": {"cem_population": 4}}, r"\[plan\] cem: elites \(8\) must be <= population \(4\)"),
     ({"plan": {"num_directions": 0}}, r"\[plan\] random_directions: num_directions"),
+    ({"plan": {"backend": "bullet"}}, r"\[plan\] backend must be \"\" \(\[eval_label\]'s\) or one of"),
 ])
 def test_bad_recipes_fail_at_load_time(raw, match):
   with pytest.raises(ValueError, match=match):
     recipe_from_dict(raw, "bad.toml")
+
+
+def test_plan_backend_defaults_to_the_eval_labels_and_keeps_older_plan_caches():
+  """[plan] backend "" (the default) is left out of the plan section's hash, as it was taken before the
+  field existed; another value changes the hash (the planning results are recomputed)."""
+  import dataclasses
+  import hashlib
+  r = recipe_from_dict({}, "plain.toml")
+  assert r.plan.backend == ""
+  before = {k: v for k, v in dataclasses.asdict(r.plan).items() if k != "backend"}
+  blob = json.dumps(before, sort_keys=True, default=str).encode()
+  assert r.section_hash("plan") == hashlib.sha256(blob).hexdigest()[:16]
+  c = recipe_from_dict({"plan": {"backend": "mujoco"}}, "c.toml")
+  assert c.plan.backend == "mujoco" and c.section_hash("plan") != r.section_hash("plan")
 
 
 def test_trial_settings_over_the_preset_and_old_workdirs_still_resume(tmp_path):
@@ -253,7 +268,7 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
     train_cli.main(_train_args("--workdir", str(untrained), "--stage", "outcome", "--model", "dggn"))
   assert not (untrained / "train").exists()
   plan = json.loads((work / "results" / "planning.json").read_text())
-  assert set(plan["tables"]) == {"random_directions", "cem"}
+  assert set(plan["tables"]) == {"random_directions", "cem"} and plan["backend"] == "mujoco"  # [eval_label]'s
   assert plan["tables"]["cem"]["dggn"]["searches"] == plan["searches"] > 0
   # Every key of a planning row is a category or one of NOT_CATEGORIES (the tables' column rule).
   from dggn_jax.objects.asset import NOT_CATEGORIES
@@ -263,6 +278,7 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
     assert set(t["dggn"]) - set(NOT_CATEGORIES) <= cats and {"all", "searches", "seconds"} <= set(t["dggn"])
   report = (work / "report" / "report.md").read_text()
   assert "Table I" in report and "Table II" in report and "Table III" in report
+  assert "executed step by step in the labelling trial (on C MuJoCo)" in report
   from dggn_jax.versions import package_version
   assert f"mujoco {package_version('mujoco')}, mujoco-mjx {package_version('mujoco-mjx')}" in report
   assert f"Host: {host_line()}." in report and "on another machine" not in report

@@ -592,8 +592,9 @@ class Pipeline:
     triples = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), ["test"])
     by_id = {t[0]: t for t in triples}
     job = self.recipe.label_job("eval_label")
+    backend = cfg.backend or job.backend
     executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
-                             backend=job.backend, gripper=self.recipe.gripper, batch_size=job.batch_size,
+                             backend=backend, gripper=self.recipe.gripper, batch_size=job.batch_size,
                              processes=job.processes)
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
@@ -627,7 +628,7 @@ class Pipeline:
                      view=searches.view, seed=searches.seed, initial_action=searches.initial_action,
                      **trajectories)
     atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene)),
-                             "timings": timings})
+                             "backend": backend, "timings": timings})
     return {name: {m: t[m]["all"] for m in ("baseline", "dggn")} for name, t in tables.items()}
 
   def stage_report(self) -> dict:

@@ -11,7 +11,8 @@
     [model]      ModelConfig fields (one config builds DGGN and the baseline)
     [shape] [outcome] [baseline]   TrainConfig fields of the three training runs
     [evaluate]   elevations, azimuths (views per elevation), batch, shape_views
-    [plan]       planners, repeats, max_steps, elevation, max_seeds_per_scene, ...
+    [plan]       planners, repeats, max_steps, elevation, max_seeds_per_scene, ..., backend (the
+                 simulator that executes the planners' poses; default [eval_label]'s)
 
 Built-in recipes live in the package (``dggn_jax/recipes/*.toml``: ``quickstart``,
 ``vr_grasping_101``); ``load_recipe`` takes such a name or a path. Every section is validated by
@@ -78,6 +79,11 @@ class PlanSection:
   cem_population: int = 64
   cem_elites: int = 8
   seed: int = 0
+  # The simulator that executes the planners' poses: "" = [eval_label]'s backend (the trial that
+  # labelled the evaluation sets), or "mujoco" / "mjx" / "warp". Planning simulates a few hundred
+  # poses per step, one step at a time, where C MuJoCo on the CPU cores is quicker than a GPU
+  # backend's fixed-length phases (vr101 on an H100 host: 2-4 s against 14-26 s per planner).
+  backend: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,8 +105,12 @@ class Recipe:
   def section_hash(self, name: str) -> str:
     """A short hash of one section (what a finished stage's marker must match)."""
     x = getattr(self, name)
-    # ModelConfig.to_dict leaves out later fields at their default: older workdirs' caches still match.
-    blob = json.dumps(x.to_dict() if isinstance(x, ModelConfig) else _asdict(x), sort_keys=True, default=str)
+    # ModelConfig.to_dict leaves out later fields at their default: older workdirs' caches still match;
+    # so does _ADDED_LATER for the other sections.
+    d = x.to_dict() if isinstance(x, ModelConfig) else _asdict(x)
+    later = _ADDED_LATER.get(name, {})
+    d = {k: v for k, v in d.items() if not (k in later and v == later[k])}
+    blob = json.dumps(d, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
   def to_dict(self) -> dict:
@@ -137,6 +147,10 @@ class Recipe:
 def _asdict(x):
   return dataclasses.asdict(x) if dataclasses.is_dataclass(x) else x
 
+
+# Section fields added after workdirs were first written, with their default: left out of the
+# section's hash while at it, so finished stages of older workdirs stay cached.
+_ADDED_LATER = {"plan": {"backend": ""}}
 
 _SECTIONS = {"objects": ObjectsSection, "render": RenderSection, "label": LabelSection,
              "eval_label": LabelSection, "gripper": GripperSpec, "evaluate": EvaluateSection,
@@ -300,6 +314,10 @@ def _check_sections(recipe: Recipe) -> None:
                          ("max_seeds_per_scene", 0, " (0 = every seed)")):
     at_least("plan", name, low, why)
   rig_elevation("plan", "elevation", recipe.plan.elevation)
+  from dggn_jax.sim.settings import BACKENDS
+  if recipe.plan.backend not in ("",) + tuple(BACKENDS):
+    raise ValueError(f"[plan] backend must be \"\" ([eval_label]'s) or one of {tuple(BACKENDS)}, "
+                     f"got {recipe.plan.backend!r}")
   for name in recipe.plan.planners:
     try:
       make_planner(name, recipe.plan)

@@ -383,6 +383,15 @@ def _changes_markdown(recipe) -> list[str]:
           "| setting | recipe file | this run |", "| --- | --- | --- |", *rows, ""]
 
 
+SIMULATORS = {"mujoco": "C MuJoCo", "mjx": "MJX", "warp": "MJX-Warp"}
+
+
+def _simulator(planning: dict) -> str:
+  """" (on C MuJoCo)" etc.: the backend planning.json records (older ones do not)."""
+  b = planning.get("backend")
+  return f" (on {SIMULATORS.get(b, b)})" if b else ""
+
+
 def write_report(pipe) -> Path:
   """Write ``W/report/report.md`` and its figures; returns the markdown path."""
   W = pipe.workdir
@@ -437,7 +446,7 @@ def write_report(pipe) -> Path:
   if planning:
     md += ["## Analysis-by-synthesis planning in simulation (Table III)", "",
            f"{planning['searches']} searches per method, each executed step by step in the labelling "
-           "trial. The paper: baseline CNN + CEM 55.85 %, DGGN + CEM 61.46 % (rel. improvement 10.03 %).", "",
+           f"trial{_simulator(planning)}. The paper: baseline CNN + CEM 55.85 %, DGGN + CEM 61.46 % (rel. improvement 10.03 %).", "",
            planning_markdown(planning["tables"]), ""]
     figs["planning_bars"] = figure_planning_bars(planning, out / "planning_success.png")
   try:
