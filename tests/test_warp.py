@@ -100,6 +100,32 @@ def test_mismatched_mujoco_and_mjx_name_the_versions(box_trials, monkeypatch):
     WarpLabeller(box_trials[0], 4)
 
 
+def test_warp_out_of_memory_says_what_to_do(box_trials, monkeypatch):
+  """MuJoCo Warp's allocation failure (an FFI callback error from JAX) is raised as a MemoryError
+  naming the phase, the batch and the fixes; another error passes through as it was."""
+  import jax
+
+  def failing(message):
+    def phase(*_):
+      raise jax.errors.JaxRuntimeError(message)
+    return phase
+
+  lab = WarpLabeller(box_trials[0], 4)
+  actions = np.zeros((3, 6), np.float32)
+  monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
+  lab._fns = {"placement": failing("UNKNOWN: FFI callback error: RuntimeError: Failed to allocate "
+                                   "25165824 bytes on device 'cuda:0' [executable_name='jit__placement']")}
+  with pytest.raises(MemoryError, match=r"out of GPU memory in the placement phase at batch 4: JAX "
+                                        r"preallocated .*XLA_PYTHON_CLIENT_PREALLOCATE=false.*lower the batch size"):
+    lab(actions)
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+  with pytest.raises(MemoryError, match=r"at batch 4: lower the batch size .*Failed to allocate 25165824"):
+    lab(actions)
+  lab._fns = {"placement": failing("INTERNAL: something else")}
+  with pytest.raises(jax.errors.JaxRuntimeError, match="something else"):
+    lab(actions)
+
+
 def test_graph_mode_is_staged_on_a_gpu_and_can_be_chosen(monkeypatch):
   import dggn_jax.sim.warp as warp_mod
   from mujoco.mjx.warp import types as mjxw_types

@@ -109,6 +109,20 @@ def leave_gpu_memory_to_warp() -> bool:
   return True
 
 
+def _raise_if_out_of_memory(e: RuntimeError, phase: str, size: int) -> None:
+  """MuJoCo Warp's allocation failure inside a phase (JAX reports it as an FFI callback error)
+  raised again as what it is and what to do about it."""
+  if "Failed to allocate" not in str(e):
+    return
+  prealloc = os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE")
+  why = ("JAX preallocated 75 % of the GPU's memory (XLA_PYTHON_CLIENT_PREALLOCATE is not set to "
+         "false in this process); set XLA_PYTHON_CLIENT_PREALLOCATE=false before starting Python, or "
+         if prealloc is None or prealloc.lower() not in ("false", "0") else "")
+  raise MemoryError(f"MuJoCo Warp ran out of GPU memory in the {phase} phase at batch {size}: {why}"
+                    f"lower the batch size (job.batch_size / --batch-size). Warp said: "
+                    f"{str(e).splitlines()[0][:300]}") from e
+
+
 def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTACTS_PER_GRASP,
                     rows_per_grasp: int = ROWS_PER_GRASP) -> MjxTrial:
   """The trial model on MJX-Warp as an ``MjxTrial`` whose data templates hold ``batch`` worlds'
@@ -330,9 +344,14 @@ class WarpLabeller:
       if world is not None:  # padding runs as the chunk's first grasp's object
         idx = world[i:i + self.batch_size]
         rows = (self._tables, np.concatenate([idx, np.repeat(idx[:1], size - m)]).astype(np.int32))
-      res, peak = fn(self._trial(size), chunk, rows)
+      try:
+        res, peak = fn(self._trial(size), chunk, rows)
+        peak = [int(v) for v in np.asarray(peak)]  # waits for the phase: its errors surface here
+      except RuntimeError as e:
+        _raise_if_out_of_memory(e, phase, size)
+        raise
       self._runs[phase] = self._runs.get(phase, 0) + size
-      self._check_room(phase, size, *(int(v) for v in np.asarray(peak)))
+      self._check_room(phase, size, *peak)
       parts.append({k: np.asarray(v)[:m] for k, v in res.items()})
     self._counts[phase] = self._counts.get(phase, 0) + n
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]} if parts else self._empty(phase)
