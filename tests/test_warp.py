@@ -176,12 +176,13 @@ def test_a_warp_recipe_run_turns_preallocation_off_before_jax_starts(tmp_path):
 
   code = ("import os, sys; from jax._src import xla_bridge as xb; from dggn_jax.recipe import load_recipe; "
           "from dggn_jax.pipeline import Pipeline; "
-          "r = load_recipe('quickstart', ['label.job.backend=\"warp\"']); Pipeline(r, sys.argv[1]); "
+          "r = load_recipe('quickstart', [sys.argv[2]]); Pipeline(r, sys.argv[1]); "
           "print(xb.backends_are_initialized(), os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))")
   env = {k: v for k, v in os.environ.items() if not k.startswith("XLA_PYTHON_CLIENT_")}
-  out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], env=env, capture_output=True,
-                       text=True, check=True).stdout.split()[-2:]
-  assert out == ["False", "false"]
+  for i, setting in enumerate(('label.job.backend="warp"', 'plan.backend="warp"')):  # or only the planner's
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"run{i}"), setting], env=env,
+                         capture_output=True, text=True, check=True).stdout.split()[-2:]
+    assert out == ["False", "false"], setting
 
 
 @pytest.fixture(scope="module")

@@ -72,7 +72,7 @@ class Pipeline:
     ``eval_label`` run, which it does not need; worth it when they label on the CPU (C MuJoCo)
     and training runs on an accelerator (``overlap_pays``)."""
     self.recipe, self.workdir, self.progress, self.overlap = recipe, Path(workdir), progress, overlap
-    if any(recipe.label_job(w).backend == "warp" for w in ("label", "eval_label")):
+    if "warp" in [recipe.label_job(w).backend for w in ("label", "eval_label")] + [recipe.plan.backend]:
       from dggn_jax.sim.warp import leave_gpu_memory_to_warp
       leave_gpu_memory_to_warp()  # before anything starts JAX's GPU backend
     self.workdir.mkdir(parents=True, exist_ok=True)
