@@ -13,4 +13,6 @@ if [ ! -f /tmp/site/warp/bin/warp.so ]; then
     || { echo "device_warp.sh: unpacking Warp failed"; exit 1; }
 fi
 export PYTHONPATH=/tmp/site:$PWD/src PYTHONUNBUFFERED=1
+# keep Warp's module-load lines in the benchmark logs (dggn quiets them): they time its kernel compiles
+export DGGN_WARP_VERBOSE=${DGGN_WARP_VERBOSE:-1}
 python -c "import warp; warp.init()" 2>&1 | tail -4

@@ -126,6 +126,22 @@ def test_warp_out_of_memory_says_what_to_do(box_trials, monkeypatch):
     lab(actions)
 
 
+def test_warp_logs_warnings_only_unless_asked(monkeypatch):
+  import warp
+
+  import dggn_jax.sim.warp as warp_mod
+  monkeypatch.setattr(warp.config, "log_level", warp.LOG_INFO)  # Warp's default; restored after
+  monkeypatch.setenv(warp_mod.WARP_VERBOSE_ENV, "1")
+  warp_mod.quiet_warp()
+  assert warp.config.log_level == warp.LOG_INFO
+  monkeypatch.delenv(warp_mod.WARP_VERBOSE_ENV)
+  warp_mod.quiet_warp()
+  assert warp.config.log_level == warp.LOG_WARNING
+  monkeypatch.setattr(warp.config, "log_level", warp.LOG_WARNING + 10)  # a user's quieter choice stands
+  warp_mod.quiet_warp()
+  assert warp.config.log_level == warp.LOG_WARNING + 10
+
+
 def test_graph_mode_is_staged_on_a_gpu_and_can_be_chosen(monkeypatch):
   import dggn_jax.sim.warp as warp_mod
   from mujoco.mjx.warp import types as mjxw_types

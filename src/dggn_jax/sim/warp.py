@@ -60,6 +60,20 @@ def _warp_available() -> bool:
   return True
 
 
+# Warp logs its start-up banner and a line per kernel module loaded (compiled or from its cache),
+# each run about a hundred lines that break the stages' progress bars; dggn keeps Warp's warnings and
+# errors only, unless this variable is set (to anything but 0): then Warp's own log level stands.
+WARP_VERBOSE_ENV = "DGGN_WARP_VERBOSE"
+
+
+def quiet_warp() -> None:
+  """Warp's log down to warnings (``warp.config.log_level``), unless ``WARP_VERBOSE_ENV`` is set."""
+  if os.environ.get(WARP_VERBOSE_ENV, "0") not in ("", "0"):
+    return
+  import warp
+  warp.config.log_level = max(warp.config.log_level, warp.LOG_WARNING)
+
+
 # MJX-Warp's CUDA-graph mode on a GPU. mujoco-mjx's default there, WARP, captures a graph for every
 # new set of buffer addresses of an FFI call, and a graph keeps what MuJoCo Warp allocates inside it:
 # over a phase's scan of steps that ran an H100 out of memory ("Failed to allocate 201326592 bytes",
@@ -133,6 +147,7 @@ def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTAC
   if batch < 1 or contacts_per_grasp < 1 or rows_per_grasp < 1:
     raise ValueError(f"batch, contacts_per_grasp and rows_per_grasp must be >= 1, got "
                      f"{batch}, {contacts_per_grasp}, {rows_per_grasp}")
+  quiet_warp()  # before put_model starts Warp
   s = tm.settings
 
   def put(m):
