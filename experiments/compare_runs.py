@@ -31,7 +31,16 @@ def _load(folder: Path, name: str) -> dict:
 def rows(folder: Path) -> dict[str, str]:
   """Row label -> formatted figure, for one run."""
   ev, plan = _load(folder, "evaluation.json"), _load(folder, "planning.json")
-  out = {"evaluation grasps": f"{sum(ev['eval_grasps'].values()):,}"}
+  try:
+    return _rows(ev, plan)
+  except KeyError as e:
+    raise KeyError(f"{folder}: its results lack {e}; give a finished run's results") from None
+
+
+def _rows(ev: dict, plan: dict) -> dict[str, str]:
+  # planning.json names its simulator since [plan] backend existed; older runs used [eval_label]'s
+  out = {"evaluation grasps": f"{sum(ev['eval_grasps'].values()):,}",
+         "planning simulator": plan.get("backend", "eval_label's")}
   for key, label in MODELS:
     for elev, table in sorted(ev["outcome"][key].items(), key=lambda kv: float(kv[0])):
       out[f"{label} accuracy at {float(elev):g} deg (%)"] = f"{table['all']:.2f}"
@@ -60,7 +69,7 @@ def main(argv=None) -> int:
   try:
     text = table(args.runs)
   except (FileNotFoundError, KeyError) as e:
-    print(f"compare_runs: {e}", file=sys.stderr)
+    print(f"compare_runs: {e.args[0]}", file=sys.stderr)
     return 2
   print(text, end="")
   if args.out:

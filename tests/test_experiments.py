@@ -62,15 +62,21 @@ def test_compare_runs_puts_runs_side_by_side(tmp_path, monkeypatch, capsys):
           "outcome": {m: {"30.0": {"all": acc + 1}, "15.0": {"all": acc}} for m in ("baseline", "dggn")},
           "shape": {"test": {"voxel_iou": 0.25}}}
     plan = {"tables": {"cem": {m: {"all": acc - 10} for m in ("baseline", "dggn")}}}
+    if name == "a":
+      plan["backend"] = "mujoco"
     (tmp_path / name / "results" / "evaluation.json").write_text(json.dumps(ev))
     (tmp_path / name / "planning.json").write_text(json.dumps(plan))  # a results folder's layout
   out = tmp_path / "runs.md"
   assert compare.main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]) == 0
   lines = capsys.readouterr().out.splitlines()
   assert lines[2] == "| evaluation grasps | 1,200 | 1,200 |"
-  assert lines[3] == "| baseline CNN accuracy at 15 deg (%) | 61.00 | 64.50 |"  # elevations in order
-  assert lines[4] == "| baseline CNN accuracy at 30 deg (%) | 62.00 | 65.50 |"
+  assert lines[3] == "| planning simulator | mujoco | eval_label's |"  # b's planning.json predates the field
+  assert lines[4] == "| baseline CNN accuracy at 15 deg (%) | 61.00 | 64.50 |"  # elevations in order
+  assert lines[5] == "| baseline CNN accuracy at 30 deg (%) | 62.00 | 65.50 |"
   assert "| DGGN + cem success (%) | 51.00 | 54.50 |" in lines
   assert out.read_text().startswith("Made by `python experiments/compare_runs.py ")
   assert compare.main([str(tmp_path / "a"), str(tmp_path / "missing")]) == 2
   assert "missing: no evaluation.json" in capsys.readouterr().err
+  (tmp_path / "a" / "planning.json").write_text("{}")  # a run cut before planning finished
+  assert compare.main([str(tmp_path / "a")]) == 2
+  assert f"{tmp_path / 'a'}: its results lack 'tables'" in capsys.readouterr().err

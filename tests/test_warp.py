@@ -101,9 +101,12 @@ def test_mismatched_mujoco_and_mjx_name_the_versions(box_trials, monkeypatch):
 
 
 def test_warp_out_of_memory_says_what_to_do(box_trials, monkeypatch):
-  """MuJoCo Warp's allocation failure (an FFI callback error from JAX) is raised as a MemoryError
-  naming the phase, the batch and the fixes; another error passes through as it was."""
+  """An allocation failure inside a phase (MuJoCo Warp's, an FFI callback error from JAX) is raised
+  as a MemoryError naming the phase, the batch, what JAX holds on a GPU and the fixes; another
+  error passes through as it was."""
   import jax
+
+  import dggn_jax.sim.warp as warp_mod
 
   def failing(message):
     def phase(*_):
@@ -112,14 +115,22 @@ def test_warp_out_of_memory_says_what_to_do(box_trials, monkeypatch):
 
   lab = WarpLabeller(box_trials[0], 4)
   actions = np.zeros((3, 6), np.float32)
-  monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
+  for k in ("XLA_PYTHON_CLIENT_PREALLOCATE", "XLA_PYTHON_CLIENT_MEM_FRACTION"):
+    monkeypatch.delenv(k, raising=False)
   lab._fns = {"placement": failing("UNKNOWN: FFI callback error: RuntimeError: Failed to allocate "
                                    "25165824 bytes on device 'cuda:0' [executable_name='jit__placement']")}
-  with pytest.raises(MemoryError, match=r"out of GPU memory in the placement phase at batch 4: JAX "
-                                        r"preallocated .*XLA_PYTHON_CLIENT_PREALLOCATE=false.*lower the batch size"):
+  with pytest.raises(MemoryError, match=r"^the placement phase at batch 4 could not allocate memory: lower the "
+                                        r"batch size .*The error: UNKNOWN: .*Failed to allocate 25165824"):
+    lab(actions)  # on a CPU: nothing about JAX's GPU share
+  monkeypatch.setattr(warp_mod.jax, "default_backend", lambda: "gpu")
+  with pytest.raises(MemoryError, match=r"JAX preallocated its share of the GPU's memory \(75 %, its default\); "
+                                        r"set XLA_PYTHON_CLIENT_PREALLOCATE=false .*lower the batch size"):
+    lab(actions)
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.5")
+  with pytest.raises(MemoryError, match=r"\(XLA_PYTHON_CLIENT_MEM_FRACTION=0.5\)"):
     lab(actions)
   monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-  with pytest.raises(MemoryError, match=r"at batch 4: lower the batch size .*Failed to allocate 25165824"):
+  with pytest.raises(MemoryError, match=r"could not allocate memory: lower the batch size"):
     lab(actions)
   lab._fns = {"placement": failing("INTERNAL: something else")}
   with pytest.raises(jax.errors.JaxRuntimeError, match="something else"):
@@ -134,9 +145,14 @@ def test_warp_logs_warnings_only_unless_asked(monkeypatch):
   monkeypatch.setenv(warp_mod.WARP_VERBOSE_ENV, "1")
   warp_mod.quiet_warp()
   assert warp.config.log_level == warp.LOG_INFO
-  monkeypatch.delenv(warp_mod.WARP_VERBOSE_ENV)
-  warp_mod.quiet_warp()
-  assert warp.config.log_level == warp.LOG_WARNING
+  for off in ("0", "false", None):
+    if off is None:
+      monkeypatch.delenv(warp_mod.WARP_VERBOSE_ENV)
+    else:
+      monkeypatch.setenv(warp_mod.WARP_VERBOSE_ENV, off)
+    monkeypatch.setattr(warp.config, "log_level", warp.LOG_INFO)
+    warp_mod.quiet_warp()
+    assert warp.config.log_level == warp.LOG_WARNING, off
   monkeypatch.setattr(warp.config, "log_level", warp.LOG_WARNING + 10)  # a user's quieter choice stands
   warp_mod.quiet_warp()
   assert warp.config.log_level == warp.LOG_WARNING + 10
@@ -182,23 +198,30 @@ def test_warp_processes_leave_gpu_memory_to_warp(monkeypatch):
 
 
 def test_a_warp_recipe_run_turns_preallocation_off_before_jax_starts(tmp_path):
-  """`dggn reproduce` with a Warp label section: loading and checking the recipe (which builds the
-  planners) and setting up the pipeline leave JAX's backends unstarted, so the pipeline can still turn
-  preallocation off (on the H100 a planner's jnp constant once started JAX first, preallocating 75 %
-  of the card, and MuJoCo Warp then failed to allocate 24 MiB in the label stage)."""
+  """`dggn reproduce` with a Warp label section, or a Warp planner alone: loading and checking the
+  recipe (which builds the planners), the workdir check and --overlap auto start JAX's backends, if
+  at all, only after the pipeline has turned preallocation off (on the H100 a planner's jnp constant
+  once started JAX first, preallocating 75 % of the card, and MuJoCo Warp then failed to allocate
+  24 MiB in the label stage; overlap_pays asks JAX for its backend when the labels are C MuJoCo)."""
   import os
   import subprocess
   import sys
 
-  code = ("import os, sys; from jax._src import xla_bridge as xb; from dggn_jax.recipe import load_recipe; "
-          "from dggn_jax.pipeline import Pipeline; "
-          "r = load_recipe('quickstart', [sys.argv[2]]); Pipeline(r, sys.argv[1]); "
-          "print(xb.backends_are_initialized(), os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))")
+  # dggn reproduce's own path (pipeline_cli._run: recipe, workdir check, --overlap auto) up to the
+  # stages: JAX's backends start, if at all, only after preallocation is off
+  code = ("import os, sys; from jax._src import xla_bridge as xb; from dggn_jax import pipeline, pipeline_cli; "
+          "seen = ['unstarted']; first = xb.backends; "
+          "xb.backends = lambda: (xb.backends_are_initialized() or seen.__setitem__(0, "
+          "os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))) or first(); "
+          "pipeline.Pipeline.run = lambda self, stages: {}; "
+          "pipeline_cli._run('quickstart', sys.argv[1], ['objects'], False, [sys.argv[2]]); "
+          "print(seen[0], os.environ.get('XLA_PYTHON_CLIENT_PREALLOCATE'))")
   env = {k: v for k, v in os.environ.items() if not k.startswith("XLA_PYTHON_CLIENT_")}
   for i, setting in enumerate(('label.job.backend="warp"', 'plan.backend="warp"')):  # or only the planner's
+    # (with C MuJoCo labels, --overlap auto asks JAX for its backend: after the pipeline's set-up)
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"run{i}"), setting], env=env,
                          capture_output=True, text=True, check=True).stdout.split()[-2:]
-    assert out == ["False", "false"], setting
+    assert out[1] == "false" and out[0] in ("unstarted", "false"), (setting, out)
 
 
 @pytest.fixture(scope="module")

@@ -48,8 +48,10 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   recipe = load_recipe(recipe_name, overrides or ())
   stages = list(stages or STAGES)
   t0 = time.perf_counter()
-  beside = overlap == "on" or overlap == "auto" and overlap_pays(recipe)
-  pipe = Pipeline(recipe, workdir, progress=progress, overlap=beside)  # checks the workdir first
+  # Pipeline first: it checks the workdir, and a recipe that uses MuJoCo Warp has it turn JAX's GPU
+  # preallocation off, which only works before overlap_pays (or anything) starts JAX's backends
+  pipe = Pipeline(recipe, workdir, progress=progress)
+  pipe.overlap = overlap == "on" or overlap == "auto" and overlap_pays(recipe)
   if compile_cache:
     enable_compile_cache(layout.cache_dir(workdir))
   # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit

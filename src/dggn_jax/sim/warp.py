@@ -62,13 +62,14 @@ def _warp_available() -> bool:
 
 # Warp logs its start-up banner and a line per kernel module loaded (compiled or from its cache),
 # each run about a hundred lines that break the stages' progress bars; dggn keeps Warp's warnings and
-# errors only, unless this variable is set (to anything but 0): then Warp's own log level stands.
+# errors only, unless this variable is set (to anything but 0, false or no): then Warp's own log
+# level stands.
 WARP_VERBOSE_ENV = "DGGN_WARP_VERBOSE"
 
 
 def quiet_warp() -> None:
   """Warp's log down to warnings (``warp.config.log_level``), unless ``WARP_VERBOSE_ENV`` is set."""
-  if os.environ.get(WARP_VERBOSE_ENV, "0") not in ("", "0"):
+  if os.environ.get(WARP_VERBOSE_ENV, "").lower() not in ("", "0", "false", "no"):
     return
   import warp
   warp.config.log_level = max(warp.config.log_level, warp.LOG_WARNING)
@@ -124,17 +125,20 @@ def leave_gpu_memory_to_warp() -> bool:
 
 
 def _raise_if_out_of_memory(e: RuntimeError, phase: str, size: int) -> None:
-  """MuJoCo Warp's allocation failure inside a phase (JAX reports it as an FFI callback error)
-  raised again as what it is and what to do about it."""
-  if "Failed to allocate" not in str(e):
+  """An allocation failure inside a phase (MuJoCo Warp's, which JAX reports as an FFI callback
+  error) raised again as a MemoryError that says what JAX holds and what to do about it."""
+  lines = [line for line in str(e).splitlines() if "Failed to allocate" in line]
+  if not lines:
     return
-  prealloc = os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE")
-  why = ("JAX preallocated 75 % of the GPU's memory (XLA_PYTHON_CLIENT_PREALLOCATE is not set to "
-         "false in this process); set XLA_PYTHON_CLIENT_PREALLOCATE=false before starting Python, or "
-         if prealloc is None or prealloc.lower() not in ("false", "0") else "")
-  raise MemoryError(f"MuJoCo Warp ran out of GPU memory in the {phase} phase at batch {size}: {why}"
-                    f"lower the batch size (job.batch_size / --batch-size). Warp said: "
-                    f"{str(e).splitlines()[0][:300]}") from e
+  prealloc = os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower()
+  fraction = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")
+  why = ""
+  if jax.default_backend() == "gpu" and prealloc not in ("false", "0"):
+    held = f"XLA_PYTHON_CLIENT_MEM_FRACTION={fraction}" if fraction else "75 %, its default"
+    why = (f"JAX preallocated its share of the GPU's memory ({held}); set XLA_PYTHON_CLIENT_PREALLOCATE=false "
+           "before starting Python, or ")
+  raise MemoryError(f"the {phase} phase at batch {size} could not allocate memory: {why}lower the batch size "
+                    f"(job.batch_size / --batch-size). The error: {lines[0].strip()[:300]}") from e
 
 
 def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTACTS_PER_GRASP,
