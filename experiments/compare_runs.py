@@ -17,11 +17,15 @@ import json
 import sys
 from pathlib import Path
 
+from dggn_jax import layout
+
 MODELS = (("baseline", "baseline CNN"), ("dggn", "DGGN"))
 
 
-def _load(folder: Path, name: str) -> dict:
-  for path in (folder / name, folder / "results" / name):
+def _load(folder: Path, in_workdir) -> dict:
+  """A results file from a folder of results, or from a workdir (``in_workdir``: its layout path)."""
+  name = in_workdir(folder).name
+  for path in (folder / name, in_workdir(folder)):
     if path.exists():
       return json.loads(path.read_text())
   raise FileNotFoundError(f"{folder}: no {name} (there or under results/); give a finished run's "
@@ -30,7 +34,7 @@ def _load(folder: Path, name: str) -> dict:
 
 def rows(folder: Path) -> dict[str, str]:
   """Row label -> formatted figure, for one run."""
-  ev, plan = _load(folder, "evaluation.json"), _load(folder, "planning.json")
+  ev, plan = _load(folder, layout.evaluation_file), _load(folder, layout.planning_file)
   try:
     return _rows(ev, plan)
   except KeyError as e:

@@ -102,6 +102,11 @@ def _graph_mode(platform: str) -> dict:
   return {"graph_mode": getattr(mjxw_types.GraphMode, name)}
 
 
+def _preallocation_off() -> bool:
+  """Whether this process's environment turns JAX's GPU preallocation off."""
+  return os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() in ("false", "0")
+
+
 def leave_gpu_memory_to_warp() -> bool:
   """Turns JAX's GPU memory preallocation off (XLA_PYTHON_CLIENT_PREALLOCATE=false) for a process
   that will run MuJoCo Warp, which allocates its own memory beside JAX's pool; by default JAX takes
@@ -109,7 +114,7 @@ def leave_gpu_memory_to_warp() -> bool:
   user has not chosen (either variable set); returns whether preallocation is off, and warns when
   JAX already took the GPU's memory. Called by the label and pipeline commands that use the Warp
   backend, and by ``WarpLabeller``."""
-  if os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() in ("false", "0"):
+  if _preallocation_off():
     return True
   if "XLA_PYTHON_CLIENT_PREALLOCATE" in os.environ or "XLA_PYTHON_CLIENT_MEM_FRACTION" in os.environ:
     return False
@@ -130,10 +135,9 @@ def _raise_if_out_of_memory(e: RuntimeError, phase: str, size: int) -> None:
   lines = [line for line in str(e).splitlines() if "Failed to allocate" in line]
   if not lines:
     return
-  prealloc = os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower()
   fraction = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")
   why = ""
-  if jax.default_backend() == "gpu" and prealloc not in ("false", "0"):
+  if jax.default_backend() == "gpu" and not _preallocation_off():
     held = f"XLA_PYTHON_CLIENT_MEM_FRACTION={fraction}" if fraction else "75 %, its default"
     why = (f"JAX preallocated its share of the GPU's memory ({held}); set XLA_PYTHON_CLIENT_PREALLOCATE=false "
            "before starting Python, or ")
