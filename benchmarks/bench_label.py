@@ -197,6 +197,11 @@ def main() -> int:
     far, _ = perturb(seeds, math.ceil(half / len(seeds)), rng)
     sample = np.concatenate([near[:half], far[:half]]).astype(np.float32)
     mjx_lab = labeller(sample)["success"]  # same compiled batch (padded): no second compile
+    warp_memory = {}
+    if args.backend == "warp":
+      warp_memory["before_close"] = _warp_memory()
+      labeller.close()  # its graphs and staging buffers, before the next object's (sim.warp.release_warp_graphs)
+      warp_memory["after_close"] = _warp_memory()
     # C MuJoCo on one warm pool of both models (worker start-up timed apart): the reference
     # settings on the agreement sample (the labels' ground truth), and the labelling settings on
     # grasps drawn from the very actions MJX was timed on (the speed peer: same work, same settings).
@@ -229,6 +234,7 @@ def main() -> int:
         "reference_success_rate_near": float(ref["success"][:half].mean()),
         "reference_success_rate_appendix": float(ref["success"][half:].mean()),
         "c_label_settings_vs_reference_agreement": float(agree_c.mean()),
+        "warp_gpu_memory": warp_memory or None,
     }
     rows.append(row)
     print(json.dumps(row), flush=True)
@@ -238,6 +244,18 @@ def main() -> int:
     print("group", json.dumps(group), flush=True)
   write(rows, complete=True)
   return 0
+
+
+def _warp_memory() -> dict | None:
+  """Bytes Warp's memory pool holds on the GPU now and at most so far, and the card's free bytes
+  (None on Warp's CPU device): before and after a labeller's close, it shows what closing frees."""
+  import warp as wp
+  dev = wp.get_device()
+  if not dev.is_cuda:
+    return None
+  wp.synchronize_device(dev)
+  return {"mempool_used": int(wp.get_mempool_used_mem_current(dev)),
+          "mempool_high": int(wp.get_mempool_used_mem_high(dev)), "device_free": int(dev.free_memory)}
 
 
 def group_run(members: list, args) -> dict:
@@ -255,6 +273,7 @@ def group_run(members: list, args) -> dict:
     res = lab(list(range(len(acts))), list(acts))
     times.append(time.perf_counter() - t0)
   n = sum(len(a) for a in acts)
+  lab.close()
   equal = [float(np.mean(r["success"] == o)) for r, o in zip(res, own)]
   return {"objects": list(cats), "grasps_per_object": args.group, "grasps": n, "batch": args.batch,
           "group_object_geoms": len(lab._tm.object_geoms), "compile_and_first_call_s": first,

@@ -6,8 +6,8 @@
 # 4 planning repeats), so one call's tables compare with that longer three-call run; the shape
 # network trains beside the labelling (--overlap auto: C labels + a GPU). Extra arguments are
 # passed to `dggn reproduce` after the defaults (e.g. --set plan.repeats=8 --set shape.time_budget_s=200;
-# with Warp labels, --overlap on trains the shape network beside the labelling and
-# --set plan.backend="mujoco" checks the planners' poses on the CPU cores instead).
+# with Warp labels, --set 'plan.backend="mujoco"' checks the planners' poses on the CPU cores instead;
+# --overlap on is refused with Warp labels, whose CUDA-graph captures fail training launched beside them).
 # Resumable: a second call on the still-warm machine continues the workdir runs/vr101.
 # Returns $OUT/vr101.tgz (report, figures, stages.json, training logs) and $OUT/vr101_log.txt.
 # If the limit (LIMIT, default 540 s; the wheels install first, ~20 s) cuts the run short, the report stage runs alone on what exists.

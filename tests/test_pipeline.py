@@ -558,6 +558,40 @@ def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):
   assert not pipeline.overlap_pays(c_labels)
 
 
+@pytest.mark.parametrize("backend,first", [("mujoco", "objects"), ("mjx", "train_shape"), ("warp", "train_shape")])
+def test_ahead_work_waits_for_labelling_on_the_accelerator(tmp_path, monkeypatch, backend, first):
+  """--overlap auto with a GPU: the networks' initialisers start with the pipeline beside C MuJoCo
+  labelling, after the labelling when it runs on the GPU (MuJoCo Warp's graph captures fail a launch
+  beside them); the scoring programs compile while the outcome networks train; the shape network
+  trains beside the labelling only when it is C MuJoCo's."""
+  import jax
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # what a Warp recipe's pipeline sets
+  recipe = load_recipe("quickstart", [f'label.job.backend="{backend}"', f'eval_label.job.backend="{backend}"'])
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  beside, ahead = pipeline.overlap_modes(recipe, "auto")
+  assert (beside, ahead) == (backend == "mujoco", True)
+  assert pipeline.overlap_modes(recipe, "off") == (False, False) and pipeline.overlap_modes(recipe, "on") == (True, True)
+  with pytest.raises(ValueError, match="auto, on or off"):
+    pipeline.overlap_modes(recipe, "yes")
+  pipe = pipeline.Pipeline(recipe, tmp_path / "w", progress=False, overlap=beside, ahead=ahead)
+  events = []
+  _stub_stages(pipe, monkeypatch, events, seconds=0.01)
+  monkeypatch.setattr(pipe, "_start_prebuild", lambda order: events.append(("prebuild", "start", tuple(order))))
+  monkeypatch.setattr(pipe, "_start_precompile", lambda plan: events.append(("precompile", "start", plan)))
+  pipe.run(pipeline.STAGES)
+  starts = [n for n, what, _ in events if what == "start"]
+  prebuild = next(e for e in events if e[0] == "prebuild")
+  assert starts.count("prebuild") == 1 and prebuild[2] == pipeline.STAGES[pipeline.STAGES.index(first):]
+  if backend == "mujoco":  # (train_shape beside: it starts before the labelling ends)
+    assert starts.index("prebuild") == 0
+  else:
+    assert starts.index("eval_label") < starts.index("prebuild") < starts.index("train_shape")
+  assert starts.index("train_shape") < starts.index("precompile") < starts.index("train_dggn")
+  # Nothing ahead with "off", nor on a CPU-only machine with "auto".
+  monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+  assert pipeline.overlap_modes(recipe, "auto") == (False, False)
+
+
 def test_a_report_of_a_workdir_where_nothing_has_run_is_refused(tmp_path):
   pipe = pipeline.Pipeline(load_recipe("quickstart"), tmp_path / "w", progress=False)
   with pytest.raises(ValueError, match="nothing to report in .*no stage has finished"):

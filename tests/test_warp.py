@@ -65,6 +65,43 @@ def test_warp_labeller_checks_input_and_room(box_trials):
     WarpLabeller(tm, 0)
 
 
+def test_closing_a_labeller_frees_the_captured_graphs_and_it_labels_again(box_trials):
+  """``close`` drops the graphs and staging buffers that Warp's FFI calls keep (on a GPU in mode
+  WARP_STAGED a few GB per compiled program at batch 16384, which ran an H100 out of memory over
+  six objects); the labeller captures anew when called again, with the same labels."""
+  from warp._src.jax import ffi as wffi
+  from dggn_jax.sim.warp import release_warp_graphs
+  tm, actions, _, _ = box_trials
+  with WarpLabeller(tm, BATCH) as lab:
+    first = lab(actions[:BATCH])
+    descs = [d for fn in wffi._FFI_CALLABLE_REGISTRY.values() for d in fn.call_descriptors.values()]
+    assert descs, "MJX-Warp's calls no longer go through Warp's FFI callables: release_warp_graphs frees nothing"
+    for d in descs:  # what a GPU capture leaves behind (Warp's CPU device captures nothing)
+      d.capture, d.input_staging_arrays, d.output_staging_arrays = object(), [object()], [object()]
+  assert all(d.capture is None and d.input_staging_arrays is None and d.output_staging_arrays is None
+             for d in descs)
+  assert release_warp_graphs() == 0  # nothing left
+  again = lab(actions[:BATCH])
+  for k in ("success", "in_collision", "valid"):
+    np.testing.assert_array_equal(again[k], first[k])
+
+
+def test_overlap_is_refused_with_warp_labels_on_a_gpu(tmp_path, monkeypatch):
+  """Training beside MuJoCo Warp labelling on one GPU fails mid-run (Warp's graph captures and the
+  training's launches share XLA's stream); the pipeline says so before any stage runs."""
+  import jax
+  from dggn_jax import pipeline
+  from dggn_jax.recipe import load_recipe
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # what the pipeline would set
+  recipe = load_recipe("quickstart", ['label.job.backend="warp"'])
+  pipe = pipeline.Pipeline(recipe, tmp_path / "w", progress=False, overlap=True)
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  with pytest.raises(ValueError, match=r"--overlap off.*CUDA_ERROR_STREAM_CAPTURE|CUDA_ERROR_STREAM_CAPTURE.*--overlap off"):
+    pipe.run(["label", "train_shape"])
+  assert not (tmp_path / "w" / "stages.json").exists()  # refused before any stage ran
+  pipe.run([])  # without train_shape there is nothing beside the labelling: nothing refused
+
+
 def test_warp_label_job_writes_valid_shards_that_agree_with_c_mujoco(tmp_path):
   """``dggn label --backend warp``'s job: the same grasps (same shard seeds) as the C MuJoCo job,
   shards that pass the schema, labels that agree."""
@@ -262,6 +299,34 @@ def test_group_model_labels_like_each_scene_own_model(group_scenes):
       np.testing.assert_array_equal(res[f], own[f], err_msg=f"scene {k} {f}")
     np.testing.assert_allclose(res["object_rise"], own["object_rise"], atol=1e-5)
   assert all(r["success"].any() and not r["success"].all() for r in got)  # both outcomes in every scene
+
+
+def test_the_first_group_warms_up_while_the_seeds_are_sampled(group_scenes, monkeypatch):
+  """``dggn label --backend warp`` builds the first group's labeller from the scenes alone and warms
+  it up (full-batch programs compiled, Warp's kernels loaded) in a thread during seed sampling: the
+  same labels as a labeller of the prepared trial models, nothing logged by the warm-up, and the
+  job labels the group on that very labeller."""
+  from dggn_jax.sim import label, warp
+  from test_label import SETTINGS
+  scenes, tms, actions = group_scenes
+  settings = SETTINGS.replace(early_exit=True, palm_contacts=False)
+  warm = label._warmed_up_labeller(scenes, settings, tms[0].gripper, 16)
+  assert warm.log == [] and warm._fns["placement"]._cache_size() >= 1
+  fresh = warp.WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16)
+  for got, want in zip(warm([0, 1, 2], actions), fresh([0, 1, 2], actions)):
+    for k in ("success", "in_collision", "valid"):
+      np.testing.assert_array_equal(got[k], want[k])
+  made, warmed = [], []
+  init, warm_up = warp.WarpGroupLabeller.__init__, warp.WarpLabeller.warm_up
+  monkeypatch.setattr(warp.WarpGroupLabeller, "__init__", lambda self, *a, **k: made.append(self) or init(self, *a, **k))
+  monkeypatch.setattr(warp.WarpLabeller, "warm_up", lambda self: warmed.append(self) or warm_up(self))
+  monkeypatch.setattr(label, "_simulate", lambda preps, job, run: [{"labeller": run} for _ in preps])
+  monkeypatch.setattr(label, "_finish", lambda prep, res, *a: res["labeller"])
+  from test_label import JOB
+  todo = [(sc, f"shard{i}") for i, sc in enumerate(scenes)]
+  list(label._warp_labelled(todo, settings, 3, dataclasses.replace(JOB, backend="warp", batch_size=16),
+                            tms[0].gripper, 1, False))
+  assert len(made) == 1 and warmed == made  # one group (three scenes), the warmed-up labeller labelled it
 
 
 def test_group_labeller_checks_its_input(group_scenes):

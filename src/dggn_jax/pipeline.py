@@ -52,11 +52,26 @@ JOIN_S = 8.0  # on an interrupt, how long to wait for a stage training beside it
 def overlap_pays(recipe: Recipe) -> bool:
   """Whether training the shape network beside the labelling should save wall time: both label
   sections run C MuJoCo (the CPU cores) and JAX has an accelerator. On a CPU-only machine the two
-  would share the cores, and MJX labelling would share the accelerator."""
+  would share the cores, and MJX labelling would share the accelerator (MuJoCo Warp's cannot:
+  ``Pipeline._refuse_overlap_with_warp``)."""
   if any(recipe.label_job(w).backend != "mujoco" for w in ("label", "eval_label")):
     return False
   import jax
   return jax.default_backend() != "cpu"
+
+
+def overlap_modes(recipe: Recipe, choice: str) -> tuple[bool, bool]:
+  """(beside, ahead) for ``--overlap`` ``choice``: ``beside`` trains the shape network while the
+  labelling runs; ``ahead`` initialises the networks and compiles the scoring programs in threads
+  while other stages run (never beside labelling on the accelerator: then after it). on: both;
+  off: neither; auto: beside where it pays (``overlap_pays``), ahead wherever JAX has an
+  accelerator (on a CPU the threads would take the training's cores)."""
+  if choice not in ("auto", "on", "off"):
+    raise ValueError(f"overlap must be auto, on or off, got {choice!r}")
+  if choice != "auto":
+    return choice == "on", choice == "on"
+  import jax
+  return overlap_pays(recipe), jax.default_backend() != "cpu"
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:
@@ -67,11 +82,15 @@ class Pipeline:
   """Runs stages of one recipe in one workdir, sharing what stages load (renders, parameters)."""
 
   def __init__(self, recipe: Recipe, workdir: str | os.PathLike, progress: bool = True,
-               overlap: bool = False):
+               overlap: bool = False, ahead: bool | None = None):
     """``overlap``: train the shape network (``train_shape``) in a thread while ``label`` and
     ``eval_label`` run, which it does not need; worth it when they label on the CPU (C MuJoCo)
-    and training runs on an accelerator (``overlap_pays``)."""
+    and training runs on an accelerator (``overlap_pays``). ``ahead`` (default: as ``overlap``):
+    initialise the networks in a thread while the data stages run (after the labelling when it
+    labels on the accelerator) and compile evaluate's and plan's scoring programs while the
+    outcome networks train (``overlap_modes``)."""
     self.recipe, self.workdir, self.progress, self.overlap = recipe, Path(workdir), progress, overlap
+    self.ahead = overlap if ahead is None else ahead
     if "warp" in [recipe.label_job(w).backend for w in ("label", "eval_label")] + [recipe.plan.backend]:
       from dggn_jax.sim.warp import leave_gpu_memory_to_warp
       leave_gpu_memory_to_warp()  # before anything starts JAX's GPU backend
@@ -148,17 +167,23 @@ class Pipeline:
     times: dict = {}
     compile_clock.install()
     self._stop.clear()  # a run that failed earlier on this object left it set
-    if self.overlap:  # a GPU beside C MuJoCo workers: initialise the networks ahead, in a thread
-      self._start_prebuild(order)
+    if self.overlap:
+      self._refuse_overlap_with_warp(order)
+    # the networks' initialisers in a thread: from the start beside C MuJoCo labelling, after the
+    # labelling when it runs on the accelerator (MJX; Warp's graph captures admit no launch beside)
+    on_accelerator = [order.index(s) for s in order if s in BESIDE_SHAPE and self._labels_on_accelerator(s)]
+    prebuild_at = max(on_accelerator, default=-1) + 1 if self.ahead and any(s in order for s in TRAIN_RUNS) else None
     beside = None  # (thread, outcome box) of train_shape while it runs beside the labelling
     try:
       for i, stage in enumerate(order):
         if beside is not None and (stage not in BESIDE_SHAPE or "error" in beside[1]):
           times["train_shape"] = self._join(beside)  # a failure beside is raised before the next stage
           beside = None
+        if i == prebuild_at:
+          self._start_prebuild(order[i:])
         if stage in times:  # train_shape, done beside the labelling
           continue
-        if self.overlap and stage in ("train_dggn", "train_baseline") and {"evaluate", "plan"} & set(order):
+        if self.ahead and stage in ("train_dggn", "train_baseline") and {"evaluate", "plan"} & set(order):
           self._start_precompile("plan" in order)  # while the outcome networks train (once)
         if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
           label_stages = [s for s in order if s in BESIDE_SHAPE]
@@ -173,6 +198,29 @@ class Pipeline:
         self._stop_beside(beside[0], signal=isinstance(e, KeyboardInterrupt))
       raise
     return times
+
+  def _labels_on_accelerator(self, stage: str) -> bool:
+    """Whether label stage ``stage`` simulates with JAX's accelerator (MJX-JAX or MuJoCo Warp)."""
+    if self.recipe.label_job(stage).backend == "mujoco":
+      return False
+    import jax
+    return jax.default_backend() != "cpu"
+
+  def _refuse_overlap_with_warp(self, order: list[str]) -> None:
+    """Overlap trains on the GPU while the labelling runs; with MuJoCo Warp labels on that GPU the
+    two cannot share it: Warp captures CUDA graphs on the stream XLA gives it, which is the one
+    the training thread launches on, and a launch during a capture fails (measured on an H100,
+    2026-12-22: CUDA_ERROR_STREAM_CAPTURE_UNSUPPORTED in train_shape, then in the label stage)."""
+    warp = [w for w in BESIDE_SHAPE if w in order and self.recipe.label_job(w).backend == "warp"]
+    if not warp or "train_shape" not in order:
+      return
+    import jax
+    if jax.default_backend() == "gpu":
+      raise ValueError(f"overlap (--overlap on) cannot train the shape network on the GPU while {' and '.join(warp)} "
+                       "label with MuJoCo Warp on it: Warp's CUDA-graph captures and the training's launches "
+                       "share one stream and the launches fail (CUDA_ERROR_STREAM_CAPTURE_UNSUPPORTED). Run "
+                       "with --overlap off (auto turns it off for Warp labels), or label with C MuJoCo "
+                       "(--set label.job.backend=\"mujoco\") to overlap.")
 
   def _stop_beside(self, thread: threading.Thread, signal: bool) -> None:
     """Asks the stage training beside a failed one to checkpoint and stop, and waits for it: until

@@ -43,15 +43,15 @@ def _terminated(signum, frame):
 
 def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cache=True,
          overlap: str = "auto") -> int:
-  from dggn_jax.pipeline import STAGES, Pipeline, overlap_pays
+  from dggn_jax.pipeline import STAGES, Pipeline, overlap_modes
   from dggn_jax.recipe import load_recipe
   recipe = load_recipe(recipe_name, overrides or ())
   stages = list(stages or STAGES)
   t0 = time.perf_counter()
   # Pipeline first: it checks the workdir, and a recipe that uses MuJoCo Warp has it turn JAX's GPU
-  # preallocation off, which only works before overlap_pays (or anything) starts JAX's backends
+  # preallocation off, which only works before overlap_modes (or anything) starts JAX's backends
   pipe = Pipeline(recipe, workdir, progress=progress)
-  pipe.overlap = overlap == "on" or overlap == "auto" and overlap_pays(recipe)
+  pipe.overlap, pipe.ahead = overlap_modes(recipe, overlap)
   if compile_cache:
     enable_compile_cache(layout.cache_dir(workdir))
   # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit
@@ -111,10 +111,13 @@ def register(subparsers, name: str) -> None:
     p.add_argument("--stages", nargs="+", choices=STAGES, metavar="STAGE",
                    help="run only these stages (in pipeline order): " + ", ".join(STAGES))
     p.add_argument("--overlap", choices=("auto", "on", "off"), default="auto",
-                   help="train the shape network while label and eval_label run (it does not need "
-                   "their grasps); auto: on when both label with C MuJoCo (backend \"mujoco\": the CPU "
-                   "cores) and JAX has a GPU to train on; off on a CPU-only machine, where the two "
-                   "would share the cores")
+                   help="on: train the shape network while label and eval_label run (it does not need "
+                   "their grasps), initialise the networks and compile evaluate's and plan's programs in "
+                   "threads while other stages run; off: one thing at a time; auto: the shape network "
+                   "beside the labelling when both label with C MuJoCo (backend \"mujoco\": the CPU "
+                   "cores) and JAX has a GPU, the rest wherever JAX has a GPU; all off on a CPU-only "
+                   "machine, where they would share the cores. MuJoCo Warp labels on a GPU refuse "
+                   "\"on\" (its CUDA-graph captures fail training launched beside them)")
   p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                  help="override a recipe setting (TOML value), e.g. --set shape.steps=100 "
                  "--set 'model.projector_impl=\"pallas\"'; repeatable")

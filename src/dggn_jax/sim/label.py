@@ -301,6 +301,8 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
     from dggn_jax.sim.trial import make_mjx_trial
     run = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)
   res = _simulate([prep], job, lambda idx, acts: [run(a) for a in acts])[0]
+  if job.backend == "warp":
+    run.close()
   return _finish(prep, res, settings, gripper, job, seed)
 
 
@@ -431,16 +433,34 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
   then label them in groups of up to ``warp.GROUP_OBJECTS`` distinct objects, each group on one
   model (``warp.WarpGroupLabeller``: one compile per group, batches filled across its scenes);
   a group's shards are yielded (written) as soon as it is done."""
+  from concurrent.futures import ThreadPoolExecutor
   from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
   args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
-  prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
-  for group in group_scenes([sc[1] for sc, _ in todo]):
-    labeller = WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
-                                 job.batch_size)
-    preps = [prepared[i][0] for i in group]
-    results = _simulate(preps, job, lambda idx, acts: labeller(list(idx), acts))
+  groups = group_scenes([sc[1] for sc, _ in todo])
+  # The first group's labeller is built and warmed up (compiled, MuJoCo Warp's kernels loaded) in a
+  # thread while the seeds are sampled on the CPU (a process pool; nothing else is on the GPU)
+  with ThreadPoolExecutor(1, thread_name_prefix="dggn-warp-warm-up") as ex:
+    first = ex.submit(_warmed_up_labeller, [todo[i][0] for i in groups[0]], settings, gripper, job.batch_size)
+    prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
+    first = first.result()
+  for g, group in enumerate(groups):
+    # closed when done: the next group's programs would otherwise add their graphs to this one's
+    with first if g == 0 else WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
+                                                job.batch_size) as labeller:
+      preps = [prepared[i][0] for i in group]
+      results = _simulate(preps, job, lambda idx, acts: labeller(list(idx), acts))
     for i, res in zip(group, results):
       yield todo[i][1], _finish(prepared[i][0], res, settings, gripper, job, seed)
+
+
+def _warmed_up_labeller(scenes: list, settings: TrialSettings, gripper: GripperSpec, batch_size: int):
+  """The ``WarpGroupLabeller`` of ``scenes`` (their trial models built as ``_prepare`` builds
+  them: deterministic, no seeds needed), warmed up (``WarpLabeller.warm_up``)."""
+  from dggn_jax.sim.warp import WarpGroupLabeller
+  tms = [build_trial_model(asset, pose, gripper, settings) for _, asset, pose in scenes]
+  labeller = WarpGroupLabeller(tms, [asset for _, asset, _ in scenes], batch_size)
+  labeller.warm_up()
+  return labeller
 
 
 def _chunks(items: list, sizes: list[int], row: int, rows: int) -> list[list]:

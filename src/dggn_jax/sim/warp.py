@@ -102,6 +102,34 @@ def _graph_mode(platform: str) -> dict:
   return {"graph_mode": getattr(mjxw_types.GraphMode, name)}
 
 
+def release_warp_graphs() -> int:
+  """Frees the CUDA graphs that MJX-Warp's FFI calls captured and their staging buffers; returns
+  how many calls held some. In ``WARP_STAGED`` mode every FFI call site of every compiled phase
+  program keeps, for the life of the process, its graph and a staging copy of each buffer it was
+  called with (Warp's own note: "we should have a way of freeing this"): at batch 16384 a few GB
+  per program, so labelling object after object (a program per object, phase and batch size) ran
+  an H100 out of memory on the sixth object ("Failed to allocate 2013265920 bytes", 2026-12-22;
+  the same object alone labelled fine). A call whose graph was freed captures a new one the next
+  time it runs. Call it when a labeller is done (``WarpLabeller.close``); a no-op where nothing was
+  captured (Warp's CPU device, graph mode NONE or JAX)."""
+  if not _warp_available():
+    return 0
+  import warp
+  from warp._src.jax import ffi as wffi
+  warp.synchronize()  # no graph still running on a buffer about to go
+  freed = 0
+  with wffi._FFI_REGISTRY_LOCK:
+    for fn in wffi._FFI_CALLABLE_REGISTRY.values():
+      freed += len(fn.captures)
+      fn.captures.clear()  # mode WARP's cache
+      for desc in fn.call_descriptors.values():
+        if desc.capture is not None or desc.input_staging_arrays is not None:
+          freed += 1
+        desc.capture = None
+        desc.input_staging_arrays = desc.output_staging_arrays = desc.static_staging_arrays = None
+  return freed
+
+
 def _preallocation_off() -> bool:
   """Whether this process's environment turns JAX's GPU preallocation off."""
   return os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() in ("false", "0")
@@ -314,9 +342,14 @@ class WarpLabeller:
     self.sizes = batch_sizes(self.batch_size, min_batch)
     self._tm = tm
     self._trials: dict[int, MjxTrial] = {}
-    self.trial = self._trial(self.batch_size)
+    self._trial(self.batch_size)  # built now: a bad model or a missing warp-lang fails here
     self._fns = _PHASES
     self.log: list[dict] = []
+
+  @property
+  def trial(self) -> MjxTrial:
+    """The trial at the full batch size."""
+    return self._trial(self.batch_size)
 
   def _trial(self, size: int) -> MjxTrial:
     """The trial whose data templates hold a contact pool for ``size`` grasps (built once)."""
@@ -392,6 +425,34 @@ class WarpLabeller:
 
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
     return self._label([_checked(actions)], self._run)[0]
+
+  def warm_up(self) -> float:
+    """Runs each phase once on a full batch of parked grasps (touching nothing): compiles the
+    full-size programs and has MuJoCo Warp compile and load every kernel of the step, the larger
+    part of a first call on a bare GPU machine (99.5 s of the vr101 label stage's 150 s on an
+    H100, 2026-12-22). ``dggn label`` does it in a thread while the seeds are sampled. Labels and
+    ``log`` are untouched; returns the seconds it took."""
+    t0 = time.perf_counter()
+    self._counts, self._runs, self._peak = {}, {}, (0, 0)
+    park = np.repeat(np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)[None], self.batch_size, 0)
+    world = np.zeros(self.batch_size, np.int32) if hasattr(self, "_tables") else None
+    self._phase("placement", {"action": park}, world)
+    closed = self._phase("close", {"action": park}, world)
+    self._phase("lift", {"action": park, **{k: closed[k] for k in STATE_FIELDS}}, world)
+    return time.perf_counter() - t0
+
+  def close(self) -> None:
+    """Frees what this labeller holds on the GPU: its data templates and every captured graph
+    with its staging buffers (``release_warp_graphs``; they are per process, so another live
+    labeller's calls capture again). A closed labeller builds its templates again if called."""
+    self._trials.clear()
+    release_warp_graphs()
+
+  def __enter__(self):
+    return self
+
+  def __exit__(self, *exc) -> None:
+    self.close()
 
   def _label(self, actions: list[np.ndarray], run) -> list[dict]:
     """Per scene, the trial's results: phase by phase with ``run`` (early exit or not); logged."""
