@@ -65,22 +65,33 @@ def test_warp_labeller_checks_input_and_room(box_trials):
     WarpLabeller(tm, 0)
 
 
-def test_closing_a_labeller_frees_the_captured_graphs_and_it_labels_again(box_trials):
+def test_closing_a_labeller_frees_the_captured_graphs_and_it_labels_again(box_trials, monkeypatch):
   """``close`` drops the graphs and staging buffers that Warp's FFI calls keep (on a GPU in mode
   WARP_STAGED a few GB per compiled program at batch 16384, which ran an H100 out of memory over
-  six objects); the labeller captures anew when called again, with the same labels."""
+  six objects), except in graph mode JAX, whose captures keep XLA's kernels loaded; the labeller
+  captures anew when called again, with the same labels."""
   from warp._src.jax import ffi as wffi
   from dggn_jax.sim.warp import release_warp_graphs
   tm, actions, _, _ = box_trials
   with WarpLabeller(tm, BATCH) as lab:
     first = lab(actions[:BATCH])
-    descs = [d for fn in wffi._FFI_CALLABLE_REGISTRY.values() for d in fn.call_descriptors.values()]
-    assert descs, "MJX-Warp's calls no longer go through Warp's FFI callables: release_warp_graphs frees nothing"
-    for d in descs:  # what a GPU capture leaves behind (Warp's CPU device captures nothing)
-      d.capture, d.input_staging_arrays, d.output_staging_arrays = object(), [object()], [object()]
-  assert all(d.capture is None and d.input_staging_arrays is None and d.output_staging_arrays is None
-             for d in descs)
-  assert release_warp_graphs() == 0  # nothing left
+    fns = [fn for fn in wffi._FFI_CALLABLE_REGISTRY.values() if fn.call_descriptors]
+    assert len(fns) >= 2, "MJX-Warp's calls no longer go through Warp's FFI callables: release_warp_graphs frees nothing"
+    # What a GPU capture leaves behind (this CPU captures nothing; MJX picks graph mode JAX here):
+    # all callables but the last as in mode WARP_STAGED, each descriptor holding a graph and buffers.
+    for i, fn in enumerate(fns):
+      if i < len(fns) - 1:
+        monkeypatch.setattr(fn, "graph_mode", wffi.JaxCallableGraphMode.WARP_STAGED)
+      for d in fn.call_descriptors.values():
+        monkeypatch.setattr(d, "capture", object())
+        monkeypatch.setattr(d, "input_staging_arrays", [object()])
+        monkeypatch.setattr(d, "output_staging_arrays", [object()])
+  for fn in fns[:-1]:
+    assert all(d.capture is None and d.input_staging_arrays is None and d.output_staging_arrays is None
+               for d in fn.call_descriptors.values())
+  assert all(d.capture is not None for d in fns[-1].call_descriptors.values())  # mode JAX: kept
+  assert release_warp_graphs() == 0  # nothing left to free
+  monkeypatch.undo()  # the real modes (and no fake captures) for the labelling below
   again = lab(actions[:BATCH])
   for k in ("success", "in_collision", "valid"):
     np.testing.assert_array_equal(again[k], first[k])
@@ -310,8 +321,15 @@ def test_the_first_group_warms_up_while_the_seeds_are_sampled(group_scenes, monk
   from test_label import SETTINGS
   scenes, tms, actions = group_scenes
   settings = SETTINGS.replace(early_exit=True, palm_contacts=False)
-  warm = label._warmed_up_labeller(scenes, settings, tms[0].gripper, 16)
+  warm = label._warmed_up_labeller(scenes, settings, tms[0].gripper, 16, grasps=5)
   assert warm.log == [] and warm._fns["placement"]._cache_size() >= 1
+  sized = warp.WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16, min_batch=4)  # sizes 4, 8, 16
+  seen = []
+  sized._phase = lambda phase, x, world=None: seen.append((phase, len(x["action"]), len(world))) or {
+      k: x["action"] for k in warp.STATE_FIELDS}
+  for grasps in (3, 9, None):  # the size those grasps would first run at; None: a full batch
+    sized.warm_up(grasps)
+  assert seen == [(p, n, n) for n in (4, 16, 16) for p in ("placement", "close", "lift")]
   fresh = warp.WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16)
   for got, want in zip(warm([0, 1, 2], actions), fresh([0, 1, 2], actions)):
     for k in ("success", "in_collision", "valid"):
@@ -319,7 +337,8 @@ def test_the_first_group_warms_up_while_the_seeds_are_sampled(group_scenes, monk
   made, warmed = [], []
   init, warm_up = warp.WarpGroupLabeller.__init__, warp.WarpLabeller.warm_up
   monkeypatch.setattr(warp.WarpGroupLabeller, "__init__", lambda self, *a, **k: made.append(self) or init(self, *a, **k))
-  monkeypatch.setattr(warp.WarpLabeller, "warm_up", lambda self: warmed.append(self) or warm_up(self))
+  monkeypatch.setattr(warp.WarpLabeller, "warm_up", lambda self, grasps=None: warmed.append(self) or warm_up(self, grasps))
+  monkeypatch.setattr(label, "_warm_up_pays", lambda: True)  # (a GPU's choice; on this CPU it is off)
   monkeypatch.setattr(label, "_simulate", lambda preps, job, run: [{"labeller": run} for _ in preps])
   monkeypatch.setattr(label, "_finish", lambda prep, res, *a: res["labeller"])
   from test_label import JOB

@@ -300,9 +300,11 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
   else:
     from dggn_jax.sim.trial import make_mjx_trial
     run = BatchLabeller(make_mjx_trial(tm), job.batch_size, devices)
-  res = _simulate([prep], job, lambda idx, acts: [run(a) for a in acts])[0]
-  if job.backend == "warp":
-    run.close()
+  try:
+    res = _simulate([prep], job, lambda idx, acts: [run(a) for a in acts])[0]
+  finally:
+    if job.backend == "warp":
+      run.close()
   return _finish(prep, res, settings, gripper, job, seed)
 
 
@@ -433,33 +435,60 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
   then label them in groups of up to ``warp.GROUP_OBJECTS`` distinct objects, each group on one
   model (``warp.WarpGroupLabeller``: one compile per group, batches filled across its scenes);
   a group's shards are yielded (written) as soon as it is done."""
-  from concurrent.futures import ThreadPoolExecutor
+  import threading
   from dggn_jax.sim.warp import WarpGroupLabeller, group_scenes
   args = [(sc, settings, seed, job, gripper) for sc, _ in todo]
   groups = group_scenes([sc[1] for sc, _ in todo])
-  # The first group's labeller is built and warmed up (compiled, MuJoCo Warp's kernels loaded) in a
-  # thread while the seeds are sampled on the CPU (a process pool; nothing else is on the GPU)
-  with ThreadPoolExecutor(1, thread_name_prefix="dggn-warp-warm-up") as ex:
-    first = ex.submit(_warmed_up_labeller, [todo[i][0] for i in groups[0]], settings, gripper, job.batch_size)
-    prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
-    first = first.result()
+  # On a GPU the first group's labeller is built and warmed up (compiled, MuJoCo Warp's kernels
+  # loaded) in a thread while the seeds are sampled on the CPU (a process pool; nothing else is
+  # on the GPU then). A daemon thread: a failed or interrupted sampling does not wait for it.
+  box: dict = {}
+  warm = None
+  if _warm_up_pays():
+    draws = job.per_seed * (job.oversample_round if job.balanced else 1)
+    scenes = [todo[i][0] for i in groups[0]]
+
+    def work():
+      try:
+        box["labeller"] = _warmed_up_labeller(scenes, settings, gripper, job.batch_size,
+                                              len(scenes) * job.num_seeds * draws)
+      except BaseException as e:  # noqa: BLE001 - raised in the labelling thread below
+        box["error"] = e
+
+    warm = threading.Thread(target=work, name="dggn-warp-warm-up", daemon=True)
+    warm.start()
+  prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
+  if warm is not None:
+    warm.join()
+    if "error" in box:
+      raise box["error"]
   for g, group in enumerate(groups):
     # closed when done: the next group's programs would otherwise add their graphs to this one's
-    with first if g == 0 else WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
-                                                job.batch_size) as labeller:
+    first = box.pop("labeller", None) if g == 0 else None
+    with first or WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
+                                    job.batch_size) as labeller:
       preps = [prepared[i][0] for i in group]
       results = _simulate(preps, job, lambda idx, acts: labeller(list(idx), acts))
     for i, res in zip(group, results):
       yield todo[i][1], _finish(prepared[i][0], res, settings, gripper, job, seed)
 
 
-def _warmed_up_labeller(scenes: list, settings: TrialSettings, gripper: GripperSpec, batch_size: int):
+def _warm_up_pays() -> bool:
+  """Whether to warm the first Warp group up beside the seed sampling: on a GPU, where Warp's
+  first kernel loads take minutes; on Warp's CPU device the thread would take the pool's cores."""
+  import jax
+  return jax.default_backend() == "gpu"
+
+
+def _warmed_up_labeller(scenes: list, settings: TrialSettings, gripper: GripperSpec, batch_size: int,
+                        grasps: int | None = None):
   """The ``WarpGroupLabeller`` of ``scenes`` (their trial models built as ``_prepare`` builds
-  them: deterministic, no seeds needed), warmed up (``WarpLabeller.warm_up``)."""
+  them: deterministic, no seeds needed), warmed up (``WarpLabeller.warm_up``) for ``grasps``
+  placement grasps (at most)."""
   from dggn_jax.sim.warp import WarpGroupLabeller
   tms = [build_trial_model(asset, pose, gripper, settings) for _, asset, pose in scenes]
   labeller = WarpGroupLabeller(tms, [asset for _, asset, _ in scenes], batch_size)
-  labeller.warm_up()
+  labeller.warm_up(grasps)
   return labeller
 
 

@@ -111,15 +111,19 @@ def release_warp_graphs() -> int:
   an H100 out of memory on the sixth object ("Failed to allocate 2013265920 bytes", 2026-12-22;
   the same object alone labelled fine). A call whose graph was freed captures a new one the next
   time it runs. Call it when a labeller is done (``WarpLabeller.close``); a no-op where nothing was
-  captured (Warp's CPU device, graph mode NONE or JAX)."""
+  captured (Warp's CPU device, graph mode NONE). Graph mode JAX is left alone: there XLA's command
+  buffers own the graphs, and the kept capture only keeps their kernels' modules loaded."""
   if not _warp_available():
     return 0
   import warp
   from warp._src.jax import ffi as wffi
-  warp.synchronize()  # no graph still running on a buffer about to go
   freed = 0
-  with wffi._FFI_REGISTRY_LOCK:
+  # the callback lock: no FFI call of another thread replays or captures meanwhile
+  with wffi._FFI_CALLBACK_LOCK, wffi._FFI_REGISTRY_LOCK:
+    warp.synchronize()  # no graph still running on a buffer about to go
     for fn in wffi._FFI_CALLABLE_REGISTRY.values():
+      if fn.graph_mode == wffi.JaxCallableGraphMode.JAX:
+        continue
       freed += len(fn.captures)
       fn.captures.clear()  # mode WARP's cache
       for desc in fn.call_descriptors.values():
@@ -426,16 +430,19 @@ class WarpLabeller:
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
     return self._label([_checked(actions)], self._run)[0]
 
-  def warm_up(self) -> float:
-    """Runs each phase once on a full batch of parked grasps (touching nothing): compiles the
-    full-size programs and has MuJoCo Warp compile and load every kernel of the step, the larger
-    part of a first call on a bare GPU machine (99.5 s of the vr101 label stage's 150 s on an
-    H100, 2026-12-22). ``dggn label`` does it in a thread while the seeds are sampled. Labels and
-    ``log`` are untouched; returns the seconds it took."""
+  def warm_up(self, grasps: int | None = None) -> float:
+    """Runs each phase once on parked grasps (touching nothing) at the batch size that ``grasps``
+    grasps (default: a full batch) would first run at: compiles those programs and has MuJoCo
+    Warp compile and load every kernel of the step, the larger part of a first call on a bare GPU
+    machine (99.5 s of the vr101 label stage's 150 s on an H100, 2026-12-22). ``dggn label`` does
+    it in a thread while the seeds are sampled. Labels and ``log`` are untouched; returns the
+    seconds it took."""
     t0 = time.perf_counter()
+    n = self.batch_size if grasps is None else max(1, min(int(grasps), self.batch_size))
+    size = next(b for b in self.sizes if b >= n)
     self._counts, self._runs, self._peak = {}, {}, (0, 0)
-    park = np.repeat(np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)[None], self.batch_size, 0)
-    world = np.zeros(self.batch_size, np.int32) if hasattr(self, "_tables") else None
+    park = np.repeat(np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)[None], size, 0)
+    world = np.zeros(size, np.int32) if hasattr(self, "_tables") else None
     self._phase("placement", {"action": park}, world)
     closed = self._phase("close", {"action": park}, world)
     self._phase("lift", {"action": park, **{k: closed[k] for k in STATE_FIELDS}}, world)
