@@ -16,6 +16,9 @@
 # benchmarks/device_warp.sh): first carry [".whl", ".wp/a"] and run
 # `TRAIN_LIMIT=0 PROJECTOR_LIMIT=0 RENDER_LIMIT=0 bash benchmarks/gpu_warp.sh first` (installs and
 # stashes, ~25 s), then within 30 s carry [".wp/b"] and run `LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh`.
+# BARE=1 first removes the workdir and every compile cache the machine may hold (JAX's, Warp's
+# kernels, the CUDA driver's JIT cache), so that the run costs what it costs on a bare machine.
+[ "${BARE:-0}" = 1 ] && rm -rf runs/vr101 ~/.cache/warp ~/.cache/jax ~/.cache/dggn_jax ~/.nv
 B=${LABEL_BACKEND:-mujoco}
 case "$B" in
   mujoco) . benchmarks/device_env.sh ;;

@@ -14,6 +14,6 @@
 #    try had left removed, the CUDA driver's JIT cache (~/.nv) included, so that Warp compiled and
 #    the driver JIT-compiled every kernel as on a bare machine (only the wheel installs of the first
 #    call are not in this command's time):
-rm -rf runs/vr101 ~/.cache/warp ~/.cache/jax ~/.nv
+rm -rf runs/vr101 ~/.cache/warp ~/.cache/jax ~/.nv   # what BARE=1 bash benchmarks/gpu_vr101.sh now does first
 LIMIT=570 LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh --set 'plan.backend="mujoco"'   # carry [".wp/b"]
 #    -> the device tool's 600 s limit ended it in the plan stage, after 3 of its 4 planners; no report.
