@@ -129,14 +129,14 @@ def _stepped_trial(tm, action):
   """The C trial stepped from Python one ``mj_step`` at a time, checking the state after each step:
   the independent reference for the rollout-based ``reference_trial`` (bit-identical physics)."""
   import mujoco
-  from dggn_jax.sim.model import PARK_POS
+  from dggn_jax.sim.model import PARK_ACTION
   from dggn_jax.sim.reference import _place, contacts, initial_collision
   from dggn_jax.sim.model import lift_profile
   m, s = tm.mj_model, tm.settings
   data = mujoco.MjData(m)
   action = np.asarray(action, np.float64)
   finite = bool(np.all(np.isfinite(action)))
-  in_collision = initial_collision(tm, action if finite else np.array(PARK_POS + (0.0,) * 3))
+  in_collision = initial_collision(tm, action if finite else np.array(PARK_ACTION))
   out = {"success": False, "valid": False, "in_collision": in_collision, "held": False,
          "object_rise": 0.0}
   if not finite:

@@ -171,7 +171,7 @@ class Pipeline:
       self._refuse_overlap_with_warp(order)
     # the networks' initialisers in a thread: from the start beside C MuJoCo labelling, after the
     # labelling when it runs on the accelerator (MJX; Warp's graph captures admit no launch beside)
-    on_accelerator = [order.index(s) for s in order if s in BESIDE_SHAPE and self._labels_on_accelerator(s)]
+    on_accelerator = [i for i, s in enumerate(order) if s in BESIDE_SHAPE and self._labels_on_accelerator(s)]
     prebuild_at = max(on_accelerator, default=-1) + 1 if self.ahead and any(s in order for s in TRAIN_RUNS) else None
     beside = None  # (thread, outcome box) of train_shape while it runs beside the labelling
     try:

@@ -87,6 +87,11 @@ class LabelJob:
       raise ValueError(f"LabelJob.oversample_round ({self.oversample_round}) must be <= oversample "
                        f"({self.oversample})")
 
+  @property
+  def draws_per_seed(self) -> int:
+    """Perturbations drawn per seed before any labelling (balanced: a round's worth)."""
+    return self.per_seed * (self.oversample_round if self.balanced else 1)
+
   def to_dict(self) -> dict:
     return dataclasses.asdict(self)
 
@@ -180,9 +185,8 @@ def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gr
   rng = np.random.default_rng(sseed)
   tm = build_trial_model(asset, pose, gripper, settings)
   seeds = antipodal_seeds(tm, asset, job.num_seeds, rng)
-  draws = job.per_seed * (job.oversample_round if job.balanced else 1)
   if len(seeds):
-    actions, seed_index = perturb(seeds, draws, rng, pos_std=job.pos_std, rot_std=job.rot_std)
+    actions, seed_index = perturb(seeds, job.draws_per_seed, rng, pos_std=job.pos_std, rot_std=job.rot_std)
   else:
     actions, seed_index = np.zeros((0, 6)), np.zeros(0, np.int32)
   mt = None
@@ -445,13 +449,12 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
   box: dict = {}
   warm = None
   if _warm_up_pays():
-    draws = job.per_seed * (job.oversample_round if job.balanced else 1)
     scenes = [todo[i][0] for i in groups[0]]
 
     def work():
       try:
         box["labeller"] = _warmed_up_labeller(scenes, settings, gripper, job.batch_size,
-                                              len(scenes) * job.num_seeds * draws)
+                                              len(scenes) * job.num_seeds * job.draws_per_seed)
       except BaseException as e:  # noqa: BLE001 - raised in the labelling thread below
         box["error"] = e
 

@@ -19,6 +19,7 @@ from dggn_jax.sim.gripper import (FINGER_BODIES, FINGER_GEOMS, GRIPPER_BIT, GRIP
 from dggn_jax.sim.settings import PLANE_PAIRS, TrialSettings
 
 PARK_POS = (0.0, 0.0, 2.0)  # where the gripper waits while the scene settles (far above it)
+PARK_ACTION = PARK_POS + (0.0, 0.0, 0.0)  # the parked pose as an action (x, y, z, roll, pitch, yaw)
 
 
 @dataclasses.dataclass(frozen=True)

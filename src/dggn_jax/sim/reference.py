@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
-from dggn_jax.sim.model import PARK_POS, TrialModel, lift_profile
+from dggn_jax.sim.model import PARK_ACTION, TrialModel, lift_profile
 
 RESULT_FIELDS = ("success", "valid", "in_collision", "held", "object_rise")
 
@@ -117,7 +117,7 @@ def reference_trial(tm: TrialModel, action, data: mujoco.MjData | None = None,
   action = np.asarray(action, np.float64).reshape(6)
   finite = bool(np.all(np.isfinite(action)))
   if not finite:
-    action = np.array(PARK_POS + (0.0, 0.0, 0.0))
+    action = np.array(PARK_ACTION)
   # MJX runs in float32; round the pose the same way so both start from the same numbers.
   action = action.astype(np.float32).astype(np.float64)
   in_collision = initial_collision(tm, action, check_data)

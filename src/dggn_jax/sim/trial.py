@@ -37,7 +37,7 @@ from dggn_jax.mjx_import import mjx
 
 from dggn_jax.geometry import _check_shape, euler_to_quat
 from dggn_jax.sim.collide import merged_collisions, rounded_hulls
-from dggn_jax.sim.model import PARK_POS, TrialModel, lift_profile
+from dggn_jax.sim.model import PARK_ACTION, TrialModel, lift_profile
 
 
 @struct.dataclass
@@ -194,7 +194,7 @@ def _pose(action):
   """(finite, pos, quat) of an action; a non-finite one becomes the parked pose."""
   action = jnp.asarray(action, jnp.float32)
   finite = jnp.all(jnp.isfinite(action))
-  parked = jnp.array(PARK_POS + (0.0, 0.0, 0.0), jnp.float32)
+  parked = jnp.array(PARK_ACTION, jnp.float32)
   action = jnp.where(finite, action, parked)
   return finite, action[:3], euler_to_quat(action[3:])
 

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dggn_jax.mjx_import import mjx
-from dggn_jax.sim.model import PARK_POS, TrialModel
+from dggn_jax.sim.model import PARK_ACTION, TrialModel
 from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
 from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_penetrations, lifted,
                                 outcome, pad_object_contacts, placed_check)
@@ -366,8 +366,7 @@ class WarpLabeller:
     """A batch of ``n`` < size inputs filled up: parked actions, or copies of the first state."""
     extra = size - n
     if phase != "lift":
-      park = np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)
-      return np.concatenate([x, np.repeat(park[None], extra, 0)])
+      return np.concatenate([x, _parked(extra)])
     return {k: np.concatenate([v, np.repeat(v[:1], extra, 0)]) for k, v in x.items()}
 
   def _empty(self, phase: str) -> dict:
@@ -441,7 +440,7 @@ class WarpLabeller:
     n = self.batch_size if grasps is None else max(1, min(int(grasps), self.batch_size))
     size = next(b for b in self.sizes if b >= n)
     self._counts, self._runs, self._peak = {}, {}, (0, 0)
-    park = np.repeat(np.array(PARK_POS + (0.0, 0.0, 0.0), np.float32)[None], size, 0)
+    park = _parked(size)
     world = np.zeros(size, np.int32) if hasattr(self, "_tables") else None
     self._phase("placement", {"action": park}, world)
     closed = self._phase("close", {"action": park}, world)
@@ -472,6 +471,11 @@ class WarpLabeller:
                      "peak_rows_per_grasp": self._peak[1], "rows_per_grasp": self.rows_per_grasp,
                      "seconds": time.perf_counter() - t0})
     return res
+
+
+def _parked(n: int) -> np.ndarray:
+  """(n, 6) float32: the parked action (touches nothing), n times."""
+  return np.repeat(np.array(PARK_ACTION, np.float32)[None], n, 0)
 
 
 def _checked(actions) -> np.ndarray:
