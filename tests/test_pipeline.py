@@ -560,20 +560,21 @@ def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):
 
 @pytest.mark.parametrize("backend,first", [("mujoco", "objects"), ("mjx", "train_shape"), ("warp", "train_shape")])
 def test_ahead_work_waits_for_labelling_on_the_accelerator(tmp_path, monkeypatch, backend, first):
-  """--overlap auto with a GPU: the networks' initialisers start with the pipeline beside C MuJoCo
-  labelling, after the labelling when it runs on the GPU (MuJoCo Warp's graph captures fail a launch
-  beside them); the scoring programs compile while the outcome networks train; the shape network
-  trains beside the labelling only when it is C MuJoCo's."""
+  """--overlap auto with a GPU: with C MuJoCo labels the shape network trains beside the labelling
+  and the ahead work runs; with GPU labels neither (measured slower on an H100). The ahead work
+  itself: the networks' initialisers start with the pipeline beside C MuJoCo labelling, after the
+  labelling when it runs on the GPU (MuJoCo Warp's graph captures fail a launch beside them); the
+  scoring programs compile while the outcome networks train."""
   import jax
   monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # what a Warp recipe's pipeline sets
   recipe = load_recipe("quickstart", [f'label.job.backend="{backend}"', f'eval_label.job.backend="{backend}"'])
   monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
   beside, ahead = pipeline.overlap_modes(recipe, "auto")
-  assert (beside, ahead) == (backend == "mujoco", True)
+  assert (beside, ahead) == (backend == "mujoco", backend == "mujoco")
   assert pipeline.overlap_modes(recipe, "off") == (False, False) and pipeline.overlap_modes(recipe, "on") == (True, True)
   with pytest.raises(ValueError, match="auto, on or off"):
     pipeline.overlap_modes(recipe, "yes")
-  pipe = pipeline.Pipeline(recipe, tmp_path / "w", progress=False, overlap=beside, ahead=ahead)
+  pipe = pipeline.Pipeline(recipe, tmp_path / "w", progress=False, overlap=beside, ahead=True)
   events = []
   _stub_stages(pipe, monkeypatch, events, seconds=0.01)
   monkeypatch.setattr(pipe, "_start_prebuild", lambda order: events.append(("prebuild", "start", tuple(order))))

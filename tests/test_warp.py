@@ -386,3 +386,45 @@ def test_scene_executor_runs_warp_scenes_on_group_models(group_scenes, monkeypat
   np.testing.assert_array_equal(got, np.concatenate([w["success"] for w in want])[::-1])
   assert len({id(ex._warp_group(i)[0]) for i in range(3)}) == 1
   np.testing.assert_array_equal(ex.run_scene(1, actions[1])["success"], want[1]["success"])
+
+
+def test_with_warp_labels_on_a_gpu_the_kernels_compile_from_the_stage_after_objects(tmp_path, monkeypatch):
+  """The pipeline compiles MuJoCo Warp's kernels (for a scene of the first training object) in a
+  thread from the first stage after ``objects``, once; not with C MuJoCo labels or on a CPU."""
+  import time
+
+  from dggn_jax import pipeline
+  from dggn_jax.recipe import load_recipe
+  from dggn_jax.sim import label, warp_kernels
+  from dggn_jax.sim.warp import CONTACTS_PER_GRASP, ROWS_PER_GRASP
+  from test_pipeline import _stub_stages
+
+  recipe = load_recipe("quickstart", ['label.job.backend="warp"'])
+  pipe = pipeline.Pipeline(recipe, tmp_path / "w", progress=False)
+  pipe.run(["objects"])  # the real set: the thread builds a trial model of one of its objects
+  calls = []
+  monkeypatch.setattr(warp_kernels, "compile_kernels", lambda models, *size: calls.append((models, size))
+                      or {"modules": 7, "seconds": 0.5})
+  monkeypatch.setattr(label, "_warm_up_pays", lambda: True)
+  events = []
+  _stub_stages(pipe, monkeypatch, events, seconds=0.01)
+  pipe.run(["objects", "render", "label"])
+  deadline = time.time() + 120
+  while not pipe._warp_kernels["finished"] and time.time() < deadline:
+    time.sleep(0.1)
+  box = pipe._warp_kernels
+  from dggn_jax.objects.sets import ObjectSet
+  assert "error" not in box, box
+  assert box["modules"] == 7 and box["object"] == ObjectSet.load(pipeline.objects_dir(recipe, pipe.workdir)).names("train")[0]
+  batch = recipe.label_job("label").batch_size
+  assert len(calls) == 1 and calls[0][1] == (batch, batch * CONTACTS_PER_GRASP, ROWS_PER_GRASP)
+  models = calls[0][0]
+  assert len(models) == 2 and models[0].nbody > 2  # the trial model and its placement check model
+  pipe.run(["render", "label"])  # once per pipeline
+  assert len(calls) == 1
+  for i, (setting, gpu) in enumerate((('label.job.backend="mujoco"', True), ('label.job.backend="warp"', False))):
+    monkeypatch.setattr(label, "_warm_up_pays", lambda gpu=gpu: gpu)
+    other = pipeline.Pipeline(load_recipe("quickstart", [setting]), tmp_path / f"other{i}", progress=False)
+    _stub_stages(other, monkeypatch, events, seconds=0.01)
+    other.run(["render", "label"])
+    assert other._warp_kernels is None

@@ -64,14 +64,17 @@ def overlap_modes(recipe: Recipe, choice: str) -> tuple[bool, bool]:
   """(beside, ahead) for ``--overlap`` ``choice``: ``beside`` trains the shape network while the
   labelling runs; ``ahead`` initialises the networks and compiles the scoring programs in threads
   while other stages run (never beside labelling on the accelerator: then after it). on: both;
-  off: neither; auto: beside where it pays (``overlap_pays``), ahead wherever JAX has an
-  accelerator (on a CPU the threads would take the training's cores)."""
+  off: neither; auto: both where the shape network beside the labelling pays (``overlap_pays``:
+  C MuJoCo labels, an accelerator). Not after GPU labelling: on a bare H100 with MuJoCo Warp
+  labels (vr101, 2026-12-22) the initialisers beside train_shape cost it 600 of 7,400 steps, and
+  the scoring programs compiling beside train_dggn stretched its own compile from 28 to 77 s,
+  leaving 100 steps of its 50 s budget; on a CPU the threads would take the training's cores."""
   if choice not in ("auto", "on", "off"):
     raise ValueError(f"overlap must be auto, on or off, got {choice!r}")
   if choice != "auto":
     return choice == "on", choice == "on"
-  import jax
-  return overlap_pays(recipe), jax.default_backend() != "cpu"
+  pays = overlap_pays(recipe)
+  return pays, pays
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:
@@ -102,6 +105,7 @@ class Pipeline:
     self._prebuilder: threading.Thread | None = None
     self._precompiler: threading.Thread | None = None
     self._precompiled: dict | None = None  # what the precompiling thread did
+    self._warp_kernels: dict | None = None  # what the early MuJoCo Warp kernel compile did
     self._searched = None  # the planning searches (plan and the precompiling thread both ask)
     self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
     self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
@@ -181,6 +185,8 @@ class Pipeline:
           beside = None
         if i == prebuild_at:
           self._start_prebuild(order[i:])
+        if stage != "objects" and "label" in order[i:]:
+          self._start_warp_kernels()
         if stage in times:  # train_shape, done beside the labelling
           continue
         if self.ahead and stage in ("train_dggn", "train_baseline") and {"evaluate", "plan"} & set(order):
@@ -323,7 +329,49 @@ class Pipeline:
             **({"mjx": _mjx_summary(stats)} if stats.get("groups") else {})}
 
   def stage_label(self) -> dict:
-    return self._label("label", ["train", "val"], balanced=False)
+    out = self._label("label", ["train", "val"], balanced=False)
+    if self._warp_kernels is not None:
+      out["warp_kernels_ahead"] = dict(self._warp_kernels)
+    return out
+
+  def _start_warp_kernels(self) -> None:
+    """With MuJoCo Warp labels on a GPU: compile MuJoCo Warp's kernels in a thread from the first
+    stage after ``objects`` on (beside the rendering, which casts rays on the CPU cores), for the
+    trial model of a scene of the set's first training object. The label stage's warm-up then
+    finds them loaded or loading (``warp_kernels.compile_kernels`` compiles each module once per
+    process). MuJoCo Warp generates its kernels from the model's geom types and options, not
+    its objects' shapes: the convex collision kernel (51 of the 116 s of kernel loads on a bare
+    H100, 2026-12-22) is one per pair of geom types, the same for every object of the set.
+    Once per pipeline; a failure here is only reported (the warm-up compiles what is missing)."""
+    if self._warp_kernels is not None or self.recipe.label_job("label").backend != "warp":
+      return
+    from dggn_jax.sim.label import _warm_up_pays
+    if not _warm_up_pays():
+      return
+    self._warp_kernels = box = {"finished": False}  # (read by the label stage as it is then)
+
+    def work():
+      t0 = time.perf_counter()
+      try:
+        from dggn_jax.objects.sets import ObjectSet
+        from dggn_jax.scenes import sample_scene, scene_rng
+        from dggn_jax.sim.model import build_trial_model
+        from dggn_jax.sim.warp import CONTACTS_PER_GRASP, ROWS_PER_GRASP, quiet_warp
+        from dggn_jax.sim.warp_kernels import compile_kernels
+        quiet_warp()  # before anything starts Warp
+        objset = ObjectSet.load(objects_dir(self.recipe, self.workdir))
+        name = objset.names("train")[0]
+        asset = objset.asset(name)
+        pose, _ = sample_scene(asset, scene_rng(self.recipe.render.seed, name))
+        tm = build_trial_model(asset, pose, self.recipe.gripper, self.recipe.trial_settings("label"))
+        batch = self.recipe.label_job("label").batch_size
+        box.update(compile_kernels([tm.mj_model, tm.check_model], batch, batch * CONTACTS_PER_GRASP,
+                                   ROWS_PER_GRASP), object=name)
+      except Exception as e:  # noqa: BLE001 - the label stage compiles for itself and reports
+        box["error"] = f"{type(e).__name__}: {e}"[:300]
+      box.update(seconds=round(time.perf_counter() - t0, 2), finished=True)
+
+    threading.Thread(target=work, name="dggn-warp-kernels", daemon=True).start()
 
   def stage_eval_label(self) -> dict:
     return self._label("eval_label", ["test"], balanced=True)

@@ -42,6 +42,7 @@ from dggn_jax.sim.model import PARK_ACTION, TrialModel
 from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
 from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_penetrations, lifted,
                                 outcome, pad_object_contacts, placed_check)
+from dggn_jax.sim.warp_kernels import compile_kernels, quiet_overflow
 from dggn_jax.versions import package_version
 
 # Contact slots per grasp in the batch's pool and constraint rows per grasp, by default. The
@@ -200,9 +201,7 @@ def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTAC
     # MuJoCo Warp prints a line per world and step when the solver stops at its iteration limit,
     # which the labelling preset's 10 iterations do by design; the overflows that would make
     # labels wrong (contacts, constraint rows) stay reported and are checked here as well.
-    from mujoco.mjx.third_party.mujoco_warp import OverflowType
-    quiet = int(OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS))
-    opt = model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=quiet))
+    opt = model.opt.replace(_impl=model.opt._impl.replace(warn_overflow=quiet_overflow()))
     return (model.replace(opt=opt),
             mjx.make_data(m, impl="warp", naconmax=int(batch * contacts_per_grasp),
                           njmax=int(rows_per_grasp)))
@@ -349,6 +348,7 @@ class WarpLabeller:
     self._trial(self.batch_size)  # built now: a bad model or a missing warp-lang fails here
     self._fns = _PHASES
     self.log: list[dict] = []
+    self.kernels: dict | None = None  # what warm_up's kernel compile did
 
   @property
   def trial(self) -> MjxTrial:
@@ -430,15 +430,18 @@ class WarpLabeller:
     return self._label([_checked(actions)], self._run)[0]
 
   def warm_up(self, grasps: int | None = None) -> float:
-    """Runs each phase once on parked grasps (touching nothing) at the batch size that ``grasps``
-    grasps (default: a full batch) would first run at: compiles those programs and has MuJoCo
-    Warp compile and load every kernel of the step, the larger part of a first call on a bare GPU
-    machine (99.5 s of the vr101 label stage's 150 s on an H100, 2026-12-22). ``dggn label`` does
-    it in a thread while the seeds are sampled. Labels and ``log`` are untouched; returns the
-    seconds it took."""
+    """Compiles MuJoCo Warp's kernels of the trial side by side (``warp_kernels.compile_kernels``),
+    then runs each phase once on parked grasps (touching nothing) at the batch size that
+    ``grasps`` grasps (default: a full batch) would first run at, which compiles those programs.
+    On a bare GPU machine that is the larger part of a first call (kernels loaded one by one as
+    launched: 99.5 s of the vr101 label stage's 150 s on an H100, 2026-12-22). ``dggn label``
+    does it in a thread while the seeds are sampled. Labels and ``log`` are untouched; returns
+    the seconds it took (``kernels``: what the kernel compile did)."""
     t0 = time.perf_counter()
     n = self.batch_size if grasps is None else max(1, min(int(grasps), self.batch_size))
     size = next(b for b in self.sizes if b >= n)
+    models = dict.fromkeys([self._tm.mj_model, self._tm.check_model])
+    self.kernels = compile_kernels(list(models), size, size * self.contacts_per_grasp, self.rows_per_grasp)
     self._counts, self._runs, self._peak = {}, {}, (0, 0)
     park = _parked(size)
     world = np.zeros(size, np.int32) if hasattr(self, "_tables") else None

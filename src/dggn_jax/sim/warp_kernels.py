@@ -1,0 +1,154 @@
+"""MuJoCo Warp's kernels for a trial model, compiled on every core before its first step needs them.
+
+A first MJX-Warp step on a bare GPU machine compiles MuJoCo Warp's kernels one after another, each
+as it is first launched: in the vr101 label stage on an H100 (2026-12-22) 50 modules took 116 s
+in all, the convex collision kernel alone 51 s, with one core busy and fifteen idle.
+``compile_kernels`` runs the trial's ``forward`` and ``step`` once on MuJoCo Warp's own Model and
+Data of the trial model (built as MJX builds them) with every launch recorded instead of run
+(``_recorded``: Warp's ``launch`` asks the kernel's module to load, is answered nothing, and
+returns), then loads the recorded modules on a thread pool, where NVRTC compiles them side by side.
+The real step then finds them loaded: Warp names the modules of generated kernels by the hash of
+their code, so the same kernels generated again (by MJX's FFI call) are the same modules.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from concurrent.futures import Future
+
+_RECORD_LOCK = threading.Lock()  # one recording at a time (it patches a class of Warp's)
+_RECORDING = threading.local()
+
+
+def quiet_overflow() -> int:
+  """The ``warn_overflow`` flags of the trial's models: every overflow reported except the
+  solver's iteration limits, which the labelling preset's 10 iterations reach by design. It is
+  compiled into MuJoCo Warp's collision kernels, so the recorded ones must have it too."""
+  from mujoco.mjx.third_party.mujoco_warp import OverflowType
+  return int(OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS))
+
+
+@contextlib.contextmanager
+def _recorded(loads: list):
+  """Within: this thread's Warp launches append (module, device, block_dim) to ``loads`` and run
+  nothing; a ``capture_while`` runs its body once (its condition is never computed). Other
+  threads' launches run as usual."""
+  import warp
+  from warp._src.context import Module
+
+  with _RECORD_LOCK:
+    original_load, original_while = Module.load, warp.capture_while
+
+    def load(module, device, block_dim=None, *args, **kwargs):
+      if getattr(_RECORDING, "loads", None) is None:
+        return original_load(module, device, block_dim, *args, **kwargs)
+      _RECORDING.loads.append((module, device, block_dim))
+      return None  # launch returns without running the kernel
+
+    def capture_while(condition, while_body, stream=None, **kwargs):
+      if getattr(_RECORDING, "loads", None) is None:
+        return original_while(condition, while_body, stream=stream, **kwargs)
+      while_body(**kwargs)
+
+    Module.load, warp.capture_while = load, capture_while
+    _RECORDING.loads = loads
+    try:
+      yield loads
+    finally:
+      _RECORDING.loads = None
+      Module.load, warp.capture_while = original_load, original_while
+
+
+def step_modules(mj_model, batch: int, naconmax: int, njmax: int, device=None) -> list[tuple]:
+  """(module, block_dim) of each kernel module that MuJoCo Warp's ``forward`` and ``step`` of
+  ``mj_model`` launch on ``device`` (default: Warp's default device) for ``batch`` worlds with a
+  pool of ``naconmax`` contacts and ``njmax`` constraint rows a world; nothing runs or compiles."""
+  import warp
+  from mujoco.mjx.third_party import mujoco_warp as mjwarp
+
+  device = warp.get_device(device)
+  with warp.ScopedDevice("cpu"):  # as mujoco.mjx.put_model / make_data build them (no launches)
+    m = mjwarp.put_model(mj_model)
+    d = mjwarp.make_data(mj_model, nworld=1, naconmax=int(naconmax), njmax=int(njmax))
+  m.opt.warn_overflow = quiet_overflow()
+  d.nworld = int(batch)  # as MJX's FFI call sets it from the batch
+  loads: list = []
+  with warp.ScopedDevice(device), _recorded(loads):
+    mjwarp.forward(m, d)
+    mjwarp.step(m, d)
+  seen, out = set(), []
+  for module, dev, block_dim in loads:
+    if dev == device and (module, block_dim) not in seen:
+      seen.add((module, block_dim))
+      out.append((module, block_dim))
+  return out
+
+
+# Modules loading or loaded, shared by every call of the process: a module that one call (say,
+# an early compile of the first group's kernels) has under way is waited for, not compiled again
+# (Warp's Module.load has no lock of its own; two threads would both compile it).
+_LOADS: dict = {}  # (module, device alias, block_dim) -> Future
+_LOADS_LOCK = threading.Lock()
+_SLOTS: list = []  # the semaphore of one compile per core, made on first use
+# MJX's own Warp module (its FFI call's helper kernels), launched on the first call too
+_MJX_FFI_MODULE = "mujoco.mjx.warp.ffi"
+
+
+def _submit(fn, **kwargs) -> Future:
+  """``fn(**kwargs)`` in a daemon thread once one of the process's compile slots (one per core)
+  is free: a Future of it. Daemon threads: an interrupted run does not wait for the compiles."""
+  if not _SLOTS:
+    _SLOTS.append(threading.BoundedSemaphore(os.cpu_count() or 1))
+  slots, future = _SLOTS[0], Future()
+
+  def work():
+    with slots:
+      try:
+        future.set_result(fn(**kwargs))
+      except BaseException as e:  # noqa: BLE001 - handed to whoever waits for it
+        future.set_exception(e)
+
+  threading.Thread(target=work, name="dggn-warp-compile", daemon=True).start()
+  return future
+
+
+def _ffi_module():
+  """MJX's FFI helper module as a Warp Module, None if this mujoco-mjx has none."""
+  import importlib
+  from warp._src.context import user_modules
+  try:
+    importlib.import_module(_MJX_FFI_MODULE)
+  except ImportError:
+    return None
+  return user_modules.get(_MJX_FFI_MODULE)
+
+
+def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=None) -> dict:
+  """Compiles and loads, side by side on a pool of one thread per core, the kernel modules that
+  the trial's steps of each of ``mj_models`` (and MJX's FFI call) will launch on ``device``
+  (``step_modules``); a module that is loaded, or loading for an earlier call, is not compiled
+  again. Returns {"modules": how many, "seconds": until all were loaded}; a compile error is
+  raised here."""
+  import warp
+  from warp._src.context import _resolve_launch_block_dim
+
+  device = warp.get_device(device)
+  t0 = time.perf_counter()
+  todo = [x for m in mj_models for x in step_modules(m, batch, naconmax, njmax, device)]
+  ffi = _ffi_module()
+  if ffi is not None:
+    todo.append((ffi, _resolve_launch_block_dim(device, None)))
+  futures = []
+  with _LOADS_LOCK:
+    for module, block_dim in dict.fromkeys(todo):
+      key = (module, device.alias, block_dim)
+      if key not in _LOADS:
+        _LOADS[key] = _submit(warp.force_load, device=device, modules=[module], block_dim=block_dim,
+                              max_workers=0)
+      futures.append(_LOADS[key])
+  for f in futures:
+    f.result()  # re-raises a compile error
+  return {"modules": len(futures), "seconds": round(time.perf_counter() - t0, 2)}
