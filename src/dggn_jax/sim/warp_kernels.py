@@ -2,11 +2,12 @@
 
 A first MJX-Warp step on a bare GPU machine compiles MuJoCo Warp's kernels one after another, each
 as it is first launched: in the vr101 label stage on an H100 (2026-12-22) 50 modules took 116 s
-in all, the convex collision kernel alone 51 s, with one core busy and fifteen idle.
+in all, the convex collision kernel alone 51 s, with one core busy and fifteen idle. With them
+compiled this way from the render stage on, the label stage took 101.9 s instead of 164.5 s.
 ``compile_kernels`` runs the trial's ``forward`` and ``step`` once on MuJoCo Warp's own Model and
 Data of the trial model (built as MJX builds them) with every launch recorded instead of run
 (``_recorded``: Warp's ``launch`` asks the kernel's module to load, is answered nothing, and
-returns), then loads the recorded modules on a thread pool, where NVRTC compiles them side by side.
+returns), then loads the recorded modules on a few threads, where NVRTC compiles them side by side.
 The real step then finds them loaded: Warp names the modules of generated kernels by the hash of
 their code, so the same kernels generated again (by MJX's FFI call) are the same modules.
 """
@@ -92,16 +93,23 @@ def step_modules(mj_model, batch: int, naconmax: int, njmax: int, device=None) -
 # (Warp's Module.load has no lock of its own; two threads would both compile it).
 _LOADS: dict = {}  # (module, device alias, block_dim) -> Future
 _LOADS_LOCK = threading.Lock()
-_SLOTS: list = []  # the semaphore of one compile per core, made on first use
+# Compiles at a time. Warp generates each module's code under one process-wide lock and only the
+# NVRTC compile after it runs side by side, and the convex collision kernel's compile is the long
+# pole (51 s alone on the H100's host; the other 49 modules 65 s in all): three threads beside it
+# should finish the rest within it (four is not measured yet). Sixteen, beside the rendering's 16
+# processes on 16 cores, stretched that kernel to 77 s and the render stage from ~20 to 34 s (vr101,
+# 2026-12-22).
+COMPILE_THREADS = 4
+_SLOTS: list = []  # the semaphore of COMPILE_THREADS slots, made on first use
 # MJX's own Warp module (its FFI call's helper kernels), launched on the first call too
 _MJX_FFI_MODULE = "mujoco.mjx.warp.ffi"
 
 
 def _submit(fn, **kwargs) -> Future:
-  """``fn(**kwargs)`` in a daemon thread once one of the process's compile slots (one per core)
-  is free: a Future of it. Daemon threads: an interrupted run does not wait for the compiles."""
+  """``fn(**kwargs)`` in a daemon thread once one of the process's compile slots is free: a Future
+  of it. Daemon threads: an interrupted run does not wait for the compiles."""
   if not _SLOTS:
-    _SLOTS.append(threading.BoundedSemaphore(os.cpu_count() or 1))
+    _SLOTS.append(threading.BoundedSemaphore(max(1, min(COMPILE_THREADS, os.cpu_count() or 1))))
   slots, future = _SLOTS[0], Future()
 
   def work():
@@ -127,7 +135,7 @@ def _ffi_module():
 
 
 def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=None) -> dict:
-  """Compiles and loads, side by side on a pool of one thread per core, the kernel modules that
+  """Compiles and loads, ``COMPILE_THREADS`` at a time, the kernel modules that
   the trial's steps of each of ``mj_models`` (and MJX's FFI call) will launch on ``device``
   (``step_modules``); a module that is loaded, or loading for an earlier call, is not compiled
   again. Returns {"modules": how many, "seconds": until all were loaded}; a compile error is
