@@ -314,26 +314,34 @@ def test_group_model_labels_like_each_scene_own_model(group_scenes):
 
 def test_the_first_group_warms_up_while_the_seeds_are_sampled(group_scenes, monkeypatch):
   """``dggn label --backend warp`` builds the first group's labeller from the scenes alone and warms
-  it up (full-batch programs compiled, Warp's kernels loaded) in a thread during seed sampling: the
-  same labels as a labeller of the prepared trial models, nothing logged by the warm-up, and the
-  job labels the group on that very labeller."""
+  it up (Warp's kernels loaded, the programs a labelling of its grasps starts with compiled ahead)
+  in a thread during seed sampling: nothing runs or is logged by the warm-up, the labelling calls
+  the programs compiled ahead and gives the labels of a labeller of the prepared trial models,
+  and the job labels the group on that very labeller."""
   from dggn_jax.sim import label, warp
   from test_label import SETTINGS
   scenes, tms, actions = group_scenes
   settings = SETTINGS.replace(early_exit=True, palm_contacts=False)
-  warm = label._warmed_up_labeller(scenes, settings, tms[0].gripper, 16, grasps=5)
-  assert warm.log == [] and warm._fns["placement"]._cache_size() >= 1
+  n = sum(len(a) for a in actions)
+  warm = label._warmed_up_labeller(scenes, settings, tms[0].gripper, 16, grasps=n)
+  assert warm.log == [] and warm.kernels["modules"] > 20
+  assert set(warm._compiled) == {("placement", b) for b in warm.sizes_for(n)} | {("close", 16), ("lift", 16)}
   sized = warp.WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16, min_batch=4)  # sizes 4, 8, 16
   seen = []
-  sized._phase = lambda phase, x, world=None: seen.append((phase, len(x["action"]), len(world))) or {
-      k: x["action"] for k in warp.STATE_FIELDS}
-  for grasps in (3, 9, None):  # the size those grasps would first run at; None: a full batch
+  sized.compile_phases = lambda pairs: seen.append(list(pairs))
+  for grasps in (3, 9, 20, None):  # placement at every size those grasps run at; close and lift at the first
     sized.warm_up(grasps)
-  assert seen == [(p, n, n) for n in (4, 16, 16) for p in ("placement", "close", "lift")]
+  assert seen == [[("placement", 4), ("close", 4), ("lift", 4)], [("placement", 16), ("close", 16), ("lift", 16)],
+                  [("placement", 16), ("placement", 4), ("close", 16), ("lift", 16)],
+                  [("placement", 16), ("close", 16), ("lift", 16)]]
+  called = []
+  for key, program in list(warm._compiled.items()):
+    warm._compiled[key] = lambda *a, key=key, program=program: called.append(key) or program(*a)
   fresh = warp.WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16)
   for got, want in zip(warm([0, 1, 2], actions), fresh([0, 1, 2], actions)):
     for k in ("success", "in_collision", "valid"):
       np.testing.assert_array_equal(got[k], want[k])
+  assert {k for k in called if k[0] == "placement"} == {("placement", b) for b in warm.sizes_for(n)}
   made, warmed = [], []
   init, warm_up = warp.WarpGroupLabeller.__init__, warp.WarpLabeller.warm_up
   monkeypatch.setattr(warp.WarpGroupLabeller, "__init__", lambda self, *a, **k: made.append(self) or init(self, *a, **k))
@@ -343,9 +351,32 @@ def test_the_first_group_warms_up_while_the_seeds_are_sampled(group_scenes, monk
   monkeypatch.setattr(label, "_finish", lambda prep, res, *a: res["labeller"])
   from test_label import JOB
   todo = [(sc, f"shard{i}") for i, sc in enumerate(scenes)]
-  list(label._warp_labelled(todo, settings, 3, dataclasses.replace(JOB, backend="warp", batch_size=16),
-                            tms[0].gripper, 1, False))
+  job = dataclasses.replace(JOB, backend="warp", batch_size=16)
+  list(label._warp_labelled(todo, settings, 3, job, tms[0].gripper, 1, False))
   assert len(made) == 1 and warmed == made  # one group (three scenes), the warmed-up labeller labelled it
+  # Two groups: the second's labeller is built and warmed up for its grasps before any group labels,
+  # each labels its group and is closed after it; after a failure the ones not reached are closed too.
+  made.clear(), warmed.clear()
+  events = []
+  close = warp.WarpLabeller.close
+  monkeypatch.setattr(warp.WarpLabeller, "warm_up", lambda self, grasps=None: events.append(
+      ("warm", self._num_scenes, grasps)) or warmed.append(self) or warm_up(self, grasps))
+  monkeypatch.setattr(warp.WarpLabeller, "close", lambda self: events.append(("close", self._num_scenes)) or close(self))
+  monkeypatch.setattr(warp, "group_scenes", lambda assets: [[0], [1, 2]])
+  monkeypatch.setattr(label, "_simulate", lambda preps, job, run: events.append(("label", len(preps))) or [
+      {"labeller": run} for _ in preps])
+  list(label._warp_labelled(todo, settings, 3, job, tms[0].gripper, 1, False))
+  assert len(made) == 2 and set(warmed) == set(made)
+  preps = label._prepared_in_pool(label._prepare_warp, [(sc, settings, 3, job, tms[0].gripper) for sc in scenes[1:]],
+                                  1, False)
+  second = sum(len(p[0].actions) for p in preps)  # the second group's grasps, exactly
+  assert sorted(events[:2]) == [("warm", 1, job.num_seeds * job.draws_per_seed), ("warm", 2, second)]
+  assert events[2:] == [("label", 1), ("close", 1), ("label", 2), ("close", 2)]
+  made.clear(), warmed.clear(), events.clear()
+  monkeypatch.setattr(label, "_simulate", lambda preps, job, run: (_ for _ in ()).throw(RuntimeError("broke")))
+  with pytest.raises(RuntimeError, match="broke"):
+    list(label._warp_labelled(todo, settings, 3, job, tms[0].gripper, 1, False))
+  assert sorted(n for what, n, *_ in events if what == "close") == [1, 2]
 
 
 def test_group_labeller_checks_its_input(group_scenes):

@@ -8,7 +8,9 @@
 BARE=1 LIMIT=585 LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh --set 'plan.backend="mujoco"'
 #   run B (3f07242), call_parallel_kernels.log:
 BARE=1 LIMIT=570 LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh --set 'plan.backend="mujoco"'
-# Both ended by the device tool's 600 s limit (the script's own LIMIT, then its report step, which
+#   run C (1a9fc58, four compile threads), call_four_threads_data_stages.log, the data stages only:
+BARE=1 LIMIT=200 REPORT_LIMIT=1 LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh --set 'plan.backend="mujoco"' --stages objects render label
+# Runs A and B were ended by the device tool's 600 s limit (the script's own LIMIT, then its report step, which
 # had no time left). The logs are the commands' output without progress bars.
 # The autotuning comparison, on run B's machine after it (carry [".whl"]):
 #   . benchmarks/device_env.sh; for a in default 0; do [ $a = 0 ] && export XLA_FLAGS=--xla_gpu_autotune_level=0;

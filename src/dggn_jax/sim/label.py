@@ -461,19 +461,57 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
     warm = threading.Thread(target=work, name="dggn-warp-warm-up", daemon=True)
     warm.start()
   prepared = _prepared_in_pool(_prepare_warp, args, procs, progress)
-  if warm is not None:
-    warm.join()
-    if "error" in box:
-      raise box["error"]
-  for g, group in enumerate(groups):
-    # closed when done: the next group's programs would otherwise add their graphs to this one's
-    first = box.pop("labeller", None) if g == 0 else None
-    with first or WarpGroupLabeller([prepared[i][1] for i in group], [todo[i][0][1] for i in group],
-                                    job.batch_size) as labeller:
-      preps = [prepared[i][0] for i in group]
-      results = _simulate(preps, job, lambda idx, acts: labeller(list(idx), acts))
-    for i, res in zip(group, results):
-      yield todo[i][1], _finish(prepared[i][0], res, settings, gripper, job, seed)
+  ahead = {}  # the other groups' labellers, warmed up too before any labels (on a GPU)
+  try:
+    if warm is not None:
+      ahead = {k + 1: v for k, v in _warmed_up_ahead(groups[1:], prepared, [sc[1] for sc, _ in todo],
+                                                      job.batch_size).items()}
+      warm.join()
+      if "error" in box:
+        raise box["error"]
+      ahead[0] = box.pop("labeller")
+    for g, group in enumerate(groups):
+      # closed when done: the next group's programs would otherwise add their graphs to this one's
+      with ahead.pop(g, None) or WarpGroupLabeller([prepared[i][1] for i in group],
+                                                   [todo[i][0][1] for i in group], job.batch_size) as labeller:
+        preps = [prepared[i][0] for i in group]
+        results = _simulate(preps, job, lambda idx, acts: labeller(list(idx), acts))
+      for i, res in zip(group, results):
+        yield todo[i][1], _finish(prepared[i][0], res, settings, gripper, job, seed)
+  finally:
+    for labeller in ahead.values():  # (a failure or an interrupt: those not reached)
+      labeller.close()
+
+
+def _warmed_up_ahead(groups: list[list[int]], prepared: list, assets: list, batch_size: int,
+                     threads: int = 4) -> dict:
+  """{k: the WarpGroupLabeller of ``groups[k]``, warmed up for its grasps (``WarpLabeller.
+  warm_up``: its model's kernels loaded, the programs its labelling starts with compiled)}, on
+  ``threads`` threads: while the first group's warm-up still waits for MuJoCo Warp's kernels, and
+  before any group labels (a program compiling beside a labelling would put work on the GPU during
+  its Warp graph captures). Without it each group compiled its programs when it came (vr101 on an
+  H100: 23-40 s of a label stage's compile, the GPU idle)."""
+  from concurrent.futures import ThreadPoolExecutor
+  from dggn_jax.sim.warp import WarpGroupLabeller
+
+  def build(group):
+    labeller = WarpGroupLabeller([prepared[i][1] for i in group], [assets[i] for i in group], batch_size)
+    n = sum(len(prepared[i][0].actions) for i in group)
+    if n:
+      labeller.warm_up(n)
+    return labeller
+
+  if not groups:
+    return {}
+  with ThreadPoolExecutor(max_workers=max(1, min(threads, len(groups))), thread_name_prefix="dggn-warp-ahead") as pool:
+    futures = [pool.submit(build, g) for g in groups]
+  done = {k: f.result() for k, f in enumerate(futures) if f.exception() is None}
+  failed = [f.exception() for f in futures if f.exception() is not None]
+  if failed:
+    for labeller in done.values():
+      labeller.close()
+    raise failed[0]
+  return done
 
 
 def _warm_up_pays() -> bool:

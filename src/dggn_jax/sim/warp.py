@@ -347,6 +347,7 @@ class WarpLabeller:
     self._trials: dict[int, MjxTrial] = {}
     self._trial(self.batch_size)  # built now: a bad model or a missing warp-lang fails here
     self._fns = _PHASES
+    self._compiled: dict = {}  # (phase, size) -> its program compiled ahead (compile_phases)
     self.log: list[dict] = []
     self.kernels: dict | None = None  # what warm_up's kernel compile did
 
@@ -386,7 +387,6 @@ class WarpLabeller:
   def _phase(self, phase: str, x: dict, world: np.ndarray | None = None) -> dict:
     """``phase`` on inputs ``x`` in padded batches; ``world``: each grasp's row of the group's
     tables (``WarpGroupLabeller``), None for a one-object trial."""
-    fn = self._fns[phase]
     keys = ("action",) + STATE_FIELDS if phase == "lift" else None
     n = len(x["action"])
     parts = []
@@ -403,6 +403,7 @@ class WarpLabeller:
       if world is not None:  # padding runs as the chunk's first grasp's object
         idx = world[i:i + self.batch_size]
         rows = (self._tables, np.concatenate([idx, np.repeat(idx[:1], size - m)]).astype(np.int32))
+      fn = self._compiled.get((phase, size), self._fns[phase])  # compiled ahead, or jitted now
       try:
         res, peak = fn(self._trial(size), chunk, rows)
         peak = [int(v) for v in np.asarray(peak)]  # waits for the phase: its errors surface here
@@ -429,25 +430,64 @@ class WarpLabeller:
   def __call__(self, actions: np.ndarray) -> dict[str, np.ndarray]:
     return self._label([_checked(actions)], self._run)[0]
 
-  def warm_up(self, grasps: int | None = None) -> float:
-    """Compiles MuJoCo Warp's kernels of the trial side by side (``warp_kernels.compile_kernels``),
-    then runs each phase once on parked grasps (touching nothing) at the batch size that
-    ``grasps`` grasps (default: a full batch) would first run at, which compiles those programs.
-    On a bare GPU machine that is the larger part of a first call (kernels loaded one by one as
-    launched: 99.5 s of the vr101 label stage's 150 s on an H100, 2026-12-22). ``dggn label``
-    does it in a thread while the seeds are sampled. Labels and ``log`` are untouched; returns
-    the seconds it took (``kernels``: what the kernel compile did)."""
+  def sizes_for(self, n: int) -> list[int]:
+    """The batch sizes a phase on ``n`` grasps runs at: the full batch while ``n`` fills it, and the
+    smallest of ``sizes`` that holds the remainder."""
+    n = int(n)
+    out = [self.batch_size] if n >= self.batch_size else []
+    rest = n % self.batch_size
+    return out + ([next(b for b in self.sizes if b >= rest)] if rest else [])
+
+  def _abstract(self, phase: str, size: int) -> tuple:
+    """(inputs, group rows) of ``phase`` at batch ``size`` as shapes, for compiling ahead."""
+    acts = jax.ShapeDtypeStruct((size, 6), jnp.float32)
+    rows = (self._tables, jax.ShapeDtypeStruct((size,), jnp.int32)) if hasattr(self, "_tables") else None
+    if phase != "lift":
+      return acts, rows
+    closed, _ = jax.eval_shape(self._fns["close"], self._trial(size), acts, rows)
+    return {"action": acts, **{k: closed[k] for k in STATE_FIELDS}}, rows
+
+  def compile_phases(self, phase_sizes) -> float:
+    """Compiles the program of each (phase, batch size) in ``phase_sizes`` now (XLA's ahead-of-time
+    compile: nothing runs, on the GPU or in Warp), which the labelling then calls without tracing
+    or compiling; returns the seconds it took. Threads may compile different labellers' programs
+    side by side, but not beside a labeller that is labelling (its Warp graph captures admit no
+    other work on the GPU)."""
     t0 = time.perf_counter()
-    n = self.batch_size if grasps is None else max(1, min(int(grasps), self.batch_size))
-    size = next(b for b in self.sizes if b >= n)
-    models = dict.fromkeys([self._tm.mj_model, self._tm.check_model])
-    self.kernels = compile_kernels(list(models), size, size * self.contacts_per_grasp, self.rows_per_grasp)
-    self._counts, self._runs, self._peak = {}, {}, (0, 0)
-    park = _parked(size)
-    world = np.zeros(size, np.int32) if hasattr(self, "_tables") else None
-    self._phase("placement", {"action": park}, world)
-    closed = self._phase("close", {"action": park}, world)
-    self._phase("lift", {"action": park, **{k: closed[k] for k in STATE_FIELDS}}, world)
+    for phase, size in phase_sizes:
+      if (phase, size) not in self._compiled:
+        x, rows = self._abstract(phase, int(size))
+        self._compiled[phase, size] = self._fns[phase].lower(self._trial(int(size)), x, rows).compile()
+    return time.perf_counter() - t0
+
+  def warm_up(self, grasps: int | None = None) -> float:
+    """Compiles MuJoCo Warp's kernels of the trial side by side (``warp_kernels.compile_kernels``,
+    in a thread) and meanwhile the programs a labelling of ``grasps`` grasps (default: a full
+    batch) starts with: the placement at every size it runs (``sizes_for``), the close and lift
+    at the size the grasps first run at. On a bare GPU machine that is the larger part of a first
+    call (kernels loaded one by one as launched: 99.5 s of the vr101 label stage's 150 s on an
+    H100, 2026-12-22). ``dggn label`` does it in a thread while the seeds are sampled. Nothing
+    runs; returns the seconds it took (``kernels``: what the kernel compile did)."""
+    import threading
+    t0 = time.perf_counter()
+    n = self.batch_size if grasps is None else max(1, int(grasps))
+    models = list(dict.fromkeys([self._tm.mj_model, self._tm.check_model]))
+    first = self.sizes_for(n)[0]
+    box: dict = {}
+
+    def kernels():
+      try:
+        box["kernels"] = compile_kernels(models, first, first * self.contacts_per_grasp, self.rows_per_grasp)
+      except BaseException as e:  # noqa: BLE001 - raised below, in the calling thread
+        box["error"] = e
+
+    thread = threading.Thread(target=kernels, name="dggn-warp-kernels", daemon=True)
+    thread.start()
+    self.compile_phases([("placement", b) for b in self.sizes_for(n)] + [("close", first), ("lift", first)])
+    thread.join()
+    if "error" in box:
+      raise box["error"]
+    self.kernels = box["kernels"]
     return time.perf_counter() - t0
 
   def close(self) -> None:
