@@ -110,3 +110,21 @@ def test_each_module_compiles_once_however_many_calls_ask_for_it(monkeypatch):
   monkeypatch.setattr(wp, "force_load", lambda **kw: broken())
   with pytest.raises(RuntimeError, match="nvrtc"):
     warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu")
+
+
+def test_waiting_for_compiles_waits_for_every_load_under_way(monkeypatch):
+  """The labelling waits, before its first launch, for loads that other calls started."""
+  slow = threading.Event()
+  monkeypatch.setattr(warp_kernels, "step_modules", lambda *a, **k: [(object(), 256)])
+  monkeypatch.setattr(warp_kernels, "_ffi_module", lambda: None)
+  monkeypatch.setattr(warp_kernels, "_LOADS", {})
+  monkeypatch.setattr(wp, "force_load", lambda **kw: (slow.wait(5), time.sleep(0.2)))
+  t = threading.Thread(target=lambda: warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu"))
+  t.start()
+  while not warp_kernels._LOADS:
+    time.sleep(0.01)
+  slow.set()
+  t0 = time.perf_counter()
+  warp_kernels.wait_for_compiles()
+  assert time.perf_counter() - t0 >= 0.15 and all(f.done() for f in warp_kernels._LOADS.values())
+  t.join()

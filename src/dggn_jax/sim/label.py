@@ -470,6 +470,8 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
       if "error" in box:
         raise box["error"]
       ahead[0] = box.pop("labeller")
+      from dggn_jax.sim.warp_kernels import wait_for_compiles
+      wait_for_compiles()  # (the pipeline's early compile may hold modules of another model)
     for g, group in enumerate(groups):
       # closed when done: the next group's programs would otherwise add their graphs to this one's
       with ahead.pop(g, None) or WarpGroupLabeller([prepared[i][1] for i in group],

@@ -495,6 +495,7 @@ class WarpLabeller:
     with its staging buffers (``release_warp_graphs``; they are per process, so another live
     labeller's calls capture again). A closed labeller builds its templates again if called."""
     self._trials.clear()
+    self._compiled.clear()
     release_warp_graphs()
 
   def __enter__(self):

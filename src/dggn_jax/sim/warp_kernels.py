@@ -160,3 +160,13 @@ def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=Non
   for f in futures:
     f.result()  # re-raises a compile error
   return {"modules": len(futures), "seconds": round(time.perf_counter() - t0, 2)}
+
+
+def wait_for_compiles() -> None:
+  """Waits for every module load that any call of this process has under way (errors are raised
+  where the module is needed): the labelling calls it before its first launch, so that no compile
+  thread (an early compile for another model, say) loads a module during its Warp graph captures."""
+  with _LOADS_LOCK:
+    futures = list(_LOADS.values())
+  for f in futures:
+    f.exception()
