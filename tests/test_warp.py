@@ -459,3 +459,31 @@ def test_with_warp_labels_on_a_gpu_the_kernels_compile_from_the_stage_after_obje
     _stub_stages(other, monkeypatch, events, seconds=0.01)
     other.run(["render", "label"])
     assert other._warp_kernels is None
+
+
+def test_after_its_warm_up_a_group_labelling_loads_no_kernel_and_compiles_nothing(group_scenes, monkeypatch):
+  """A group labeller warmed up for its grasps (kernels recorded with the group's per-grasp Model
+  fields at each batch size, programs compiled ahead) labels them without loading a Warp module or
+  compiling a JAX program: all of it was done before the first launch."""
+  from warp._src.context import Module
+  from dggn_jax import compile_clock
+  from dggn_jax.sim.warp import WarpGroupLabeller
+  scenes, tms, actions = group_scenes
+  lab = WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16, min_batch=16)  # one size: every phase ahead
+  lab.warm_up(sum(len(a) for a in actions))
+  original, fresh = Module.load, []
+
+  def load(module, device, block_dim=None, *args, **kwargs):
+    before = list(module.execs.values())
+    out = original(module, device, block_dim, *args, **kwargs)
+    if out is not None and all(out is not e for e in before):
+      fresh.append(module.name)
+    return out
+
+  monkeypatch.setattr(Module, "load", load)
+  compile_clock.install()
+  c0 = compile_clock.seconds(("backend",))
+  out = lab([0, 1, 2], actions)
+  assert not fresh, f"loaded at the first launch: {fresh}"
+  assert compile_clock.seconds(("backend",)) == c0  # no XLA compile: the programs compiled ahead ran
+  assert any(r["success"].any() for r in out)

@@ -56,7 +56,7 @@ def test_the_recorded_modules_are_every_module_a_labelling_run_launches():
   box = {}
   launched = _loads_of(lambda: box.update(WarpLabeller(tm, batch)(good)))
   assert box["success"].all()  # the physics ran (recording is over)
-  missed = launched - recorded - {warp_kernels._MJX_FFI_MODULE}
+  missed = launched - recorded - {"mujoco.mjx.warp.ffi"}  # (MJX's own: loaded when its calls are traced)
   assert launched and not missed, f"launched but not recorded: {sorted(missed)}"
 
 
@@ -90,7 +90,6 @@ def test_each_module_compiles_once_however_many_calls_ask_for_it(monkeypatch):
       calls.append((modules[0], block_dim))
 
   monkeypatch.setattr(warp_kernels, "step_modules", lambda *a, **k: list(fake))
-  monkeypatch.setattr(warp_kernels, "_ffi_module", lambda: None)
   monkeypatch.setattr(warp_kernels, "_LOADS", {})
   monkeypatch.setattr(wp, "force_load", force_load)
   results = []
@@ -110,19 +109,37 @@ def test_each_module_compiles_once_however_many_calls_ask_for_it(monkeypatch):
   monkeypatch.setattr(wp, "force_load", lambda **kw: broken())
   with pytest.raises(RuntimeError, match="nvrtc"):
     warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu")
+  calls.clear()  # a load that failed (say, in an early compile) is tried again by the next call
+  monkeypatch.setattr(wp, "force_load", force_load)
+  assert warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu")["modules"] == 2 and len(calls) == 2
+
+
+def test_recording_counts_the_occupancy_query_and_leaves_it_alone_in_other_threads():
+  """MuJoCo Warp asks Warp for a kernel's suggested block size, which loads its module (at the
+  module's default block size); recorded, it loads nothing and answers a CUDA-like size."""
+  loads = []
+  with warp_kernels._recorded(loads):
+    assert wp.get_suggested_block_size(_add_one, "cpu") == (256, 1)
+    other = []
+    t = threading.Thread(target=lambda: other.append(wp.get_suggested_block_size(_add_one, "cpu")))
+    t.start()
+    t.join()
+  assert other == [(1, 1)]  # Warp's own answer on a CPU
+  assert [(m, b) for m, _, b in loads] == [(_add_one.module, _add_one.module.options["block_dim"])]
 
 
 def test_waiting_for_compiles_waits_for_every_load_under_way(monkeypatch):
   """The labelling waits, before its first launch, for loads that other calls started."""
   slow = threading.Event()
   monkeypatch.setattr(warp_kernels, "step_modules", lambda *a, **k: [(object(), 256)])
-  monkeypatch.setattr(warp_kernels, "_ffi_module", lambda: None)
   monkeypatch.setattr(warp_kernels, "_LOADS", {})
   monkeypatch.setattr(wp, "force_load", lambda **kw: (slow.wait(5), time.sleep(0.2)))
   t = threading.Thread(target=lambda: warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu"))
   t.start()
-  while not warp_kernels._LOADS:
+  deadline = time.time() + 30
+  while not warp_kernels._LOADS and time.time() < deadline:
     time.sleep(0.01)
+  assert warp_kernels._LOADS
   slow.set()
   t0 = time.perf_counter()
   warp_kernels.wait_for_compiles()

@@ -481,6 +481,8 @@ def _warp_labelled(todo, settings, seed, job, gripper, procs, progress):
       for i, res in zip(group, results):
         yield todo[i][1], _finish(prepared[i][0], res, settings, gripper, job, seed)
   finally:
+    if box.get("labeller") is not None:  # (the first group's, if a later group's warm-up failed)
+      ahead.setdefault(0, box.pop("labeller"))
     for labeller in ahead.values():  # (a failure or an interrupt: those not reached)
       labeller.close()
 
@@ -493,25 +495,45 @@ def _warmed_up_ahead(groups: list[list[int]], prepared: list, assets: list, batc
   before any group labels (a program compiling beside a labelling would put work on the GPU during
   its Warp graph captures). Without it each group compiled its programs when it came (vr101 on an
   H100: 23-40 s of a label stage's compile, the GPU idle)."""
-  from concurrent.futures import ThreadPoolExecutor
+  import threading
   from dggn_jax.sim.warp import WarpGroupLabeller
+  todo, lock, done, failed = list(enumerate(groups)), threading.Lock(), {}, []
 
-  def build(group):
-    labeller = WarpGroupLabeller([prepared[i][1] for i in group], [assets[i] for i in group], batch_size)
-    n = sum(len(prepared[i][0].actions) for i in group)
-    if n:
-      labeller.warm_up(n)
-    return labeller
+  def work():  # daemon threads: an interrupted run does not wait for their compiles
+    while True:
+      with lock:
+        if not todo or failed:
+          return
+        k, group = todo.pop(0)
+      labeller = None
+      try:
+        labeller = WarpGroupLabeller([prepared[i][1] for i in group], [assets[i] for i in group], batch_size)
+        n = sum(len(prepared[i][0].actions) for i in group)
+        if n:
+          labeller.warm_up(n)
+        with lock:
+          done[k] = labeller
+      except BaseException as e:  # noqa: BLE001 - raised below, in the labelling thread
+        if labeller is not None:
+          labeller.close()
+        with lock:
+          failed.append(e)
 
-  if not groups:
-    return {}
-  with ThreadPoolExecutor(max_workers=max(1, min(threads, len(groups))), thread_name_prefix="dggn-warp-ahead") as pool:
-    futures = [pool.submit(build, g) for g in groups]
-  done = {k: f.result() for k, f in enumerate(futures) if f.exception() is None}
-  failed = [f.exception() for f in futures if f.exception() is not None]
+  workers = [threading.Thread(target=work, name="dggn-warp-ahead", daemon=True)
+             for _ in range(max(0, min(threads, len(groups))))]
+  for t in workers:
+    t.start()
+  try:
+    for t in workers:
+      t.join()
+  finally:
+    if failed or any(t.is_alive() for t in workers):  # (an interrupt: the rest are not used)
+      with lock:
+        todo.clear()
+        for labeller in done.values():
+          labeller.close()
+        done.clear()
   if failed:
-    for labeller in done.values():
-      labeller.close()
     raise failed[0]
   return done
 

@@ -42,7 +42,7 @@ from dggn_jax.sim.model import PARK_ACTION, TrialModel
 from dggn_jax.sim.multi import RESULT_FIELDS, STATE_FIELDS, _staged
 from dggn_jax.sim.trial import (MjxTrial, TrialState, _CARRIED, closed, gripper_penetrations, lifted,
                                 outcome, pad_object_contacts, placed_check)
-from dggn_jax.sim.warp_kernels import compile_kernels, quiet_overflow
+from dggn_jax.sim.warp_kernels import WARP_HOST_LOCK, compile_kernels, quiet_overflow
 from dggn_jax.versions import package_version
 
 # Contact slots per grasp in the batch's pool and constraint rows per grasp, by default. The
@@ -192,6 +192,10 @@ def make_warp_trial(tm: TrialModel, batch: int, contacts_per_grasp: int = CONTAC
   s = tm.settings
 
   def put(m):
+    with WARP_HOST_LOCK:  # MJX builds on Warp's CPU device, switching Warp's default device
+      return _put(m)
+
+  def _put(m):
     try:
       model = mjx.put_model(m, impl="warp", **_graph_mode(jax.default_backend()))
     except AttributeError as e:  # an MjModel field that this mujoco-mjx expects is not there
@@ -456,8 +460,11 @@ class WarpLabeller:
     t0 = time.perf_counter()
     for phase, size in phase_sizes:
       if (phase, size) not in self._compiled:
-        x, rows = self._abstract(phase, int(size))
-        self._compiled[phase, size] = self._fns[phase].lower(self._trial(int(size)), x, rows).compile()
+        trial = self._trial(int(size))
+        with WARP_HOST_LOCK:  # tracing numbers Warp's FFI calls (see WARP_HOST_LOCK)
+          x, rows = self._abstract(phase, int(size))
+          lowered = self._fns[phase].lower(trial, x, rows)
+        self._compiled[phase, size] = lowered.compile()  # XLA's compile: beside other threads'
     return time.perf_counter() - t0
 
   def warm_up(self, grasps: int | None = None) -> float:
@@ -473,17 +480,22 @@ class WarpLabeller:
     n = self.batch_size if grasps is None else max(1, int(grasps))
     models = list(dict.fromkeys([self._tm.mj_model, self._tm.check_model]))
     first = self.sizes_for(n)[0]
+    phases = [("placement", b) for b in self.sizes_for(n)] + [("close", first), ("lift", first)]
+    # a group's Model fields given per grasp (qpos0 goes to the data): MJX passes them batched
+    batched = tuple(f for f in WORLD_FIELDS if f != "qpos0") if hasattr(self, "_tables") else ()
     box: dict = {}
 
-    def kernels():
+    def kernels():  # at each batch size (a group's broadphase kernel is generated for its size)
       try:
-        box["kernels"] = compile_kernels(models, first, first * self.contacts_per_grasp, self.rows_per_grasp)
+        for size in dict.fromkeys(b for _, b in phases):
+          box["kernels"] = compile_kernels(models, size, size * self.contacts_per_grasp, self.rows_per_grasp,
+                                           batched=batched)
       except BaseException as e:  # noqa: BLE001 - raised below, in the calling thread
         box["error"] = e
 
     thread = threading.Thread(target=kernels, name="dggn-warp-kernels", daemon=True)
     thread.start()
-    self.compile_phases([("placement", b) for b in self.sizes_for(n)] + [("close", first), ("lift", first)])
+    self.compile_phases(phases)
     thread.join()
     if "error" in box:
       raise box["error"]

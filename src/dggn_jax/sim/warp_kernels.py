@@ -22,6 +22,20 @@ from concurrent.futures import Future
 
 _RECORD_LOCK = threading.Lock()  # one recording at a time (it patches a class of Warp's)
 _RECORDING = threading.local()
+# Held by whatever switches Warp's process-wide default device (``warp.ScopedDevice``: MJX's
+# put_model / make_data and the recording) or traces an MJX-Warp program (Warp's FFI callable
+# numbers its calls without a lock of its own: two threads tracing at once could give one
+# program another's static inputs, e.g. its world count). Re-entrant; XLA's compile itself runs
+# outside it, side by side.
+WARP_HOST_LOCK = threading.RLock()
+
+
+def jax_warp_device():
+  """The Warp device of JAX's first device (where MJX's FFI calls run): resolved explicitly, not
+  from Warp's default device, which another thread may have switched for a moment."""
+  import jax
+  import warp
+  return warp.device_from_jax(jax.devices()[0])
 
 
 def quiet_overflow() -> int:
@@ -42,6 +56,7 @@ def _recorded(loads: list):
 
   with _RECORD_LOCK:
     original_load, original_while = Module.load, warp.capture_while
+    original_suggest = warp.get_suggested_block_size
 
     def load(module, device, block_dim=None, *args, **kwargs):
       if getattr(_RECORDING, "loads", None) is None:
@@ -54,32 +69,50 @@ def _recorded(loads: list):
         return original_while(condition, while_body, stream=stream, **kwargs)
       while_body(**kwargs)
 
+    def get_suggested_block_size(kernel, device=None):
+      # the occupancy query loads the kernel's module at its default block size; on the
+      # recording's CPU arrays it would answer (1, 1) without loading: record that load for
+      # the device the recording is for (Warp's default device within it)
+      if getattr(_RECORDING, "loads", None) is None:
+        return original_suggest(kernel, device)
+      _RECORDING.loads.append((kernel.module, warp.get_device(), kernel.module.options["block_dim"]))
+      return 256, 1
+
     Module.load, warp.capture_while = load, capture_while
+    warp.get_suggested_block_size = get_suggested_block_size
     _RECORDING.loads = loads
     try:
       yield loads
     finally:
       _RECORDING.loads = None
       Module.load, warp.capture_while = original_load, original_while
+      warp.get_suggested_block_size = original_suggest
 
 
-def step_modules(mj_model, batch: int, naconmax: int, njmax: int, device=None) -> list[tuple]:
+def step_modules(mj_model, batch: int, naconmax: int, njmax: int, device=None,
+                 batched: tuple = ()) -> list[tuple]:
   """(module, block_dim) of each kernel module that MuJoCo Warp's ``forward`` and ``step`` of
-  ``mj_model`` launch on ``device`` (default: Warp's default device) for ``batch`` worlds with a
-  pool of ``naconmax`` contacts and ``njmax`` constraint rows a world; nothing runs or compiles."""
+  ``mj_model`` launch on ``device`` (default: ``jax_warp_device()``) for ``batch`` worlds with a
+  pool of ``naconmax`` contacts and ``njmax`` constraint rows a world; nothing runs or compiles.
+  ``batched``: Model fields the trial gives per world (a group model's ``WORLD_FIELDS``), which
+  MJX passes with a leading axis of ``batch``; some kernels are generated for those shapes."""
   import warp
   from mujoco.mjx.third_party import mujoco_warp as mjwarp
 
-  device = warp.get_device(device)
-  with warp.ScopedDevice("cpu"):  # as mujoco.mjx.put_model / make_data build them (no launches)
-    m = mjwarp.put_model(mj_model)
-    d = mjwarp.make_data(mj_model, nworld=1, naconmax=int(naconmax), njmax=int(njmax))
-  m.opt.warn_overflow = quiet_overflow()
-  d.nworld = int(batch)  # as MJX's FFI call sets it from the batch
-  loads: list = []
-  with warp.ScopedDevice(device), _recorded(loads):
-    mjwarp.forward(m, d)
-    mjwarp.step(m, d)
+  device = warp.get_device(device) if device is not None else jax_warp_device()
+  with WARP_HOST_LOCK:
+    with warp.ScopedDevice("cpu"):  # as mujoco.mjx.put_model / make_data build them (no launches)
+      m = mjwarp.put_model(mj_model)
+      d = mjwarp.make_data(mj_model, nworld=1, naconmax=int(naconmax), njmax=int(njmax))
+      for name in batched:
+        a = getattr(m, name)
+        setattr(m, name, warp.empty((int(batch),) + tuple(a.shape[1:]), dtype=a.dtype))
+    m.opt.warn_overflow = quiet_overflow()
+    d.nworld = int(batch)  # as MJX's FFI call sets it from the batch
+    loads: list = []
+    with warp.ScopedDevice(device), _recorded(loads):
+      mjwarp.forward(m, d)
+      mjwarp.step(m, d)
   seen, out = set(), []
   for module, dev, block_dim in loads:
     if dev == device and (module, block_dim) not in seen:
@@ -93,6 +126,7 @@ def step_modules(mj_model, batch: int, naconmax: int, njmax: int, device=None) -
 # (Warp's Module.load has no lock of its own; two threads would both compile it).
 _LOADS: dict = {}  # (module, device alias, block_dim) -> Future
 _LOADS_LOCK = threading.Lock()
+_PENDING: set = set()  # Futures of compile_kernels calls still recording (not yet in _LOADS)
 # Compiles at a time. Warp generates each module's code under one process-wide lock and only the
 # NVRTC compile after it runs side by side, and the convex collision kernel's compile is the long
 # pole (51 s alone on the H100's host; the other 49 modules 65 s in all): three threads beside it
@@ -101,10 +135,6 @@ _LOADS_LOCK = threading.Lock()
 # 2026-12-22).
 COMPILE_THREADS = 4
 _SLOTS: list = []  # the semaphore of COMPILE_THREADS slots, made on first use
-# MJX's own Warp module (its FFI call's helper kernels), launched on the first call too
-_MJX_FFI_MODULE = "mujoco.mjx.warp.ffi"
-
-
 def _submit(fn, **kwargs) -> Future:
   """``fn(**kwargs)`` in a daemon thread once one of the process's compile slots is free: a Future
   of it. Daemon threads: an interrupted run does not wait for the compiles."""
@@ -123,40 +153,35 @@ def _submit(fn, **kwargs) -> Future:
   return future
 
 
-def _ffi_module():
-  """MJX's FFI helper module as a Warp Module, None if this mujoco-mjx has none."""
-  import importlib
-  from warp._src.context import user_modules
-  try:
-    importlib.import_module(_MJX_FFI_MODULE)
-  except ImportError:
-    return None
-  return user_modules.get(_MJX_FFI_MODULE)
-
-
-def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=None) -> dict:
-  """Compiles and loads, ``COMPILE_THREADS`` at a time, the kernel modules that
-  the trial's steps of each of ``mj_models`` (and MJX's FFI call) will launch on ``device``
-  (``step_modules``); a module that is loaded, or loading for an earlier call, is not compiled
-  again. Returns {"modules": how many, "seconds": until all were loaded}; a compile error is
-  raised here."""
+def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=None,
+                    batched: tuple = ()) -> dict:
+  """Compiles and loads, ``COMPILE_THREADS`` at a time, the kernel modules that the trial's steps of
+  each of ``mj_models`` will launch on ``device`` (``step_modules``; MJX's own FFI module loads
+  when its calls are traced); a module that is loaded, or loading for an earlier call, is not
+  compiled again (one that failed is tried again). Returns {"modules": how many, "seconds": until
+  all were loaded}; a compile error is raised here."""
   import warp
-  from warp._src.context import _resolve_launch_block_dim
 
-  device = warp.get_device(device)
+  device = warp.get_device(device) if device is not None else jax_warp_device()
   t0 = time.perf_counter()
-  todo = [x for m in mj_models for x in step_modules(m, batch, naconmax, njmax, device)]
-  ffi = _ffi_module()
-  if ffi is not None:
-    todo.append((ffi, _resolve_launch_block_dim(device, None)))
-  futures = []
+  pending = Future()  # this call, for wait_for_compiles, until its loads are all submitted
   with _LOADS_LOCK:
-    for module, block_dim in dict.fromkeys(todo):
-      key = (module, device.alias, block_dim)
-      if key not in _LOADS:
-        _LOADS[key] = _submit(warp.force_load, device=device, modules=[module], block_dim=block_dim,
-                              max_workers=0)
-      futures.append(_LOADS[key])
+    _PENDING.add(pending)
+  try:
+    todo = [x for m in mj_models for x in step_modules(m, batch, naconmax, njmax, device, batched)]
+    futures = []
+    with _LOADS_LOCK:
+      for module, block_dim in dict.fromkeys(todo):
+        key = (module, device.alias, block_dim)
+        old = _LOADS.get(key)
+        if old is None or (old.done() and old.exception() is not None):
+          _LOADS[key] = _submit(warp.force_load, device=device, modules=[module], block_dim=block_dim,
+                                max_workers=0)
+        futures.append(_LOADS[key])
+  finally:
+    with _LOADS_LOCK:
+      _PENDING.discard(pending)
+    pending.set_result(None)
   for f in futures:
     f.result()  # re-raises a compile error
   return {"modules": len(futures), "seconds": round(time.perf_counter() - t0, 2)}
@@ -166,6 +191,10 @@ def wait_for_compiles() -> None:
   """Waits for every module load that any call of this process has under way (errors are raised
   where the module is needed): the labelling calls it before its first launch, so that no compile
   thread (an early compile for another model, say) loads a module during its Warp graph captures."""
+  with _LOADS_LOCK:
+    futures = list(_PENDING)
+  for f in futures:  # calls still recording: their loads are in _LOADS once these are done
+    f.exception()
   with _LOADS_LOCK:
     futures = list(_LOADS.values())
   for f in futures:
