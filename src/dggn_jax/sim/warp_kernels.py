@@ -1,4 +1,4 @@
-"""MuJoCo Warp's kernels for a trial model, compiled on every core before its first step needs them.
+"""MuJoCo Warp's kernels for a trial model, compiled side by side before its first step needs them.
 
 A first MJX-Warp step on a bare GPU machine compiles MuJoCo Warp's kernels one after another, each
 as it is first launched: in the vr101 label stage on an H100 (2026-12-22) 50 modules took 116 s
