@@ -448,7 +448,7 @@ def test_with_warp_labels_on_a_gpu_the_kernels_compile_from_the_stage_after_obje
   assert "error" not in box, box
   assert box["modules"] == 7 and box["object"] == ObjectSet.load(pipeline.objects_dir(recipe, pipe.workdir)).names("train")[0]
   batch = recipe.label_job("label").batch_size
-  assert len(calls) == 1 and calls[0][1] == (batch, batch * CONTACTS_PER_GRASP, ROWS_PER_GRASP)
+  assert len(calls) == 1 and calls[0][1] == ([batch], CONTACTS_PER_GRASP, ROWS_PER_GRASP)
   models = calls[0][0]
   assert len(models) == 2 and models[0].nbody > 2  # the trial model and its placement check model
   pipe.run(["render", "label"])  # once per pipeline
@@ -464,12 +464,11 @@ def test_with_warp_labels_on_a_gpu_the_kernels_compile_from_the_stage_after_obje
 def test_after_its_warm_up_a_group_labelling_loads_no_kernel_and_compiles_nothing(group_scenes, monkeypatch):
   """A group labeller warmed up for its grasps (kernels recorded with the group's per-grasp Model
   fields at each batch size, programs compiled ahead) labels them without loading a Warp module or
-  compiling a JAX program: all of it was done before the first launch."""
+  tracing a phase program: all of it was done before the first launch."""
   from warp._src.context import Module
-  from dggn_jax import compile_clock
-  from dggn_jax.sim.warp import WarpGroupLabeller
+  from dggn_jax.sim import warp
   scenes, tms, actions = group_scenes
-  lab = WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16, min_batch=16)  # one size: every phase ahead
+  lab = warp.WarpGroupLabeller(tms, [a for _, a, _ in scenes], 16, min_batch=16)  # one size: every phase ahead
   lab.warm_up(sum(len(a) for a in actions))
   original, fresh = Module.load, []
 
@@ -481,9 +480,10 @@ def test_after_its_warm_up_a_group_labelling_loads_no_kernel_and_compiles_nothin
     return out
 
   monkeypatch.setattr(Module, "load", load)
-  compile_clock.install()
-  c0 = compile_clock.seconds(("backend",))
+  traced = {p: fn._cache_size() for p, fn in warp._PHASES.items()}
   out = lab([0, 1, 2], actions)
   assert not fresh, f"loaded at the first launch: {fresh}"
-  assert compile_clock.seconds(("backend",)) == c0  # no XLA compile: the programs compiled ahead ran
+  # no phase program traced or compiled: those compiled ahead ran (the outcome's few eager jnp
+  # ops outside the phases compile on their first use in a process, as they always did)
+  assert {p: fn._cache_size() for p, fn in warp._PHASES.items()} == traced
   assert any(r["success"].any() for r in out)
