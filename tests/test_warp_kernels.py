@@ -50,7 +50,7 @@ def test_the_recorded_modules_are_every_module_a_labelling_run_launches():
   recorded = {m.name for model in models
               for m, _ in warp_kernels.step_modules(model, batch, batch * CONTACTS_PER_GRASP, ROWS_PER_GRASP)}
   assert len(recorded) > 20 and any(n.startswith("ccd_kernel") for n in recorded)
-  out = warp_kernels.compile_kernels(models, batch, batch * CONTACTS_PER_GRASP, ROWS_PER_GRASP)
+  out = warp_kernels.compile_kernels(models, [batch], CONTACTS_PER_GRASP, ROWS_PER_GRASP)
   assert out["modules"] >= len(recorded)
   good = np.tile(np.array([[0.0, 0.0, 0.10, np.pi, 0.0, 0.0]], np.float32), (3, 1))  # the centred top grasp
   box = {}
@@ -93,7 +93,7 @@ def test_each_module_compiles_once_however_many_calls_ask_for_it(monkeypatch):
   monkeypatch.setattr(warp_kernels, "_LOADS", {})
   monkeypatch.setattr(wp, "force_load", force_load)
   results = []
-  threads = [threading.Thread(target=lambda: results.append(warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu")))
+  threads = [threading.Thread(target=lambda: results.append(warp_kernels.compile_kernels(["m"], [1], 1, 1, "cpu")))
              for _ in range(2)]
   for t in threads:
     t.start()
@@ -108,10 +108,10 @@ def test_each_module_compiles_once_however_many_calls_ask_for_it(monkeypatch):
   monkeypatch.setattr(warp_kernels, "_LOADS", {})
   monkeypatch.setattr(wp, "force_load", lambda **kw: broken())
   with pytest.raises(RuntimeError, match="nvrtc"):
-    warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu")
+    warp_kernels.compile_kernels(["m"], [1], 1, 1, "cpu")
   calls.clear()  # a load that failed (say, in an early compile) is tried again by the next call
   monkeypatch.setattr(wp, "force_load", force_load)
-  assert warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu")["modules"] == 2 and len(calls) == 2
+  assert warp_kernels.compile_kernels(["m"], [1], 1, 1, "cpu")["modules"] == 2 and len(calls) == 2
 
 
 def test_recording_counts_the_occupancy_query_and_leaves_it_alone_in_other_threads():
@@ -134,7 +134,7 @@ def test_waiting_for_compiles_waits_for_every_load_under_way(monkeypatch):
   monkeypatch.setattr(warp_kernels, "step_modules", lambda *a, **k: [(object(), 256)])
   monkeypatch.setattr(warp_kernels, "_LOADS", {})
   monkeypatch.setattr(wp, "force_load", lambda **kw: (slow.wait(5), time.sleep(0.2)))
-  t = threading.Thread(target=lambda: warp_kernels.compile_kernels(["m"], 1, 1, 1, "cpu"))
+  t = threading.Thread(target=lambda: warp_kernels.compile_kernels(["m"], [1], 1, 1, "cpu"))
   t.start()
   deadline = time.time() + 30
   while not warp_kernels._LOADS and time.time() < deadline:

@@ -365,7 +365,7 @@ class Pipeline:
         pose, _ = sample_scene(asset, scene_rng(self.recipe.render.seed, name))
         tm = build_trial_model(asset, pose, self.recipe.gripper, self.recipe.trial_settings("label"))
         batch = self.recipe.label_job("label").batch_size
-        box.update(compile_kernels([tm.mj_model, tm.check_model], batch, batch * CONTACTS_PER_GRASP,
+        box.update(compile_kernels([tm.mj_model, tm.check_model], [batch], CONTACTS_PER_GRASP,
                                    ROWS_PER_GRASP), object=name)
       except Exception as e:  # noqa: BLE001 - the label stage compiles for itself and reports
         box["error"] = f"{type(e).__name__}: {e}"[:300]

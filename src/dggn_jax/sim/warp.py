@@ -487,9 +487,8 @@ class WarpLabeller:
 
     def kernels():  # at each batch size (a group's broadphase kernel is generated for its size)
       try:
-        for size in dict.fromkeys(b for _, b in phases):
-          box["kernels"] = compile_kernels(models, size, size * self.contacts_per_grasp, self.rows_per_grasp,
-                                           batched=batched)
+        box["kernels"] = compile_kernels(models, [b for _, b in phases], self.contacts_per_grasp,
+                                         self.rows_per_grasp, batched=batched)
       except BaseException as e:  # noqa: BLE001 - raised below, in the calling thread
         box["error"] = e
 

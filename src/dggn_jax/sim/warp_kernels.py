@@ -134,16 +134,16 @@ _PENDING: set = set()  # Futures of compile_kernels calls still recording (not y
 # processes on 16 cores, stretched that kernel to 77 s and the render stage from ~20 to 34 s (vr101,
 # 2026-12-22).
 COMPILE_THREADS = 4
-_SLOTS: list = []  # the semaphore of COMPILE_THREADS slots, made on first use
+_SLOTS = threading.BoundedSemaphore(max(1, min(COMPILE_THREADS, os.cpu_count() or 1)))
+
+
 def _submit(fn, **kwargs) -> Future:
   """``fn(**kwargs)`` in a daemon thread once one of the process's compile slots is free: a Future
   of it. Daemon threads: an interrupted run does not wait for the compiles."""
-  if not _SLOTS:
-    _SLOTS.append(threading.BoundedSemaphore(max(1, min(COMPILE_THREADS, os.cpu_count() or 1))))
-  slots, future = _SLOTS[0], Future()
+  future = Future()
 
   def work():
-    with slots:
+    with _SLOTS:
       try:
         future.set_result(fn(**kwargs))
       except BaseException as e:  # noqa: BLE001 - handed to whoever waits for it
@@ -153,13 +153,15 @@ def _submit(fn, **kwargs) -> Future:
   return future
 
 
-def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=None,
+def compile_kernels(mj_models, batches, contacts_per_grasp: int, njmax: int, device=None,
                     batched: tuple = ()) -> dict:
   """Compiles and loads, ``COMPILE_THREADS`` at a time, the kernel modules that the trial's steps of
-  each of ``mj_models`` will launch on ``device`` (``step_modules``; MJX's own FFI module loads
-  when its calls are traced); a module that is loaded, or loading for an earlier call, is not
-  compiled again (one that failed is tried again). Returns {"modules": how many, "seconds": until
-  all were loaded}; a compile error is raised here."""
+  each of ``mj_models`` will launch on ``device`` at each batch size of ``batches`` (``step_modules``
+  with a pool of ``contacts_per_grasp`` slots a world; all recorded before any wait, so that a
+  size's own kernels do not queue behind another's long compile; MJX's own FFI module loads when
+  its calls are traced); a module that is loaded, or loading for an earlier call, is not compiled
+  again (one that failed is tried again). Returns {"modules": how many, "seconds": until all were
+  loaded}; a compile error is raised here."""
   import warp
 
   device = warp.get_device(device) if device is not None else jax_warp_device()
@@ -168,7 +170,8 @@ def compile_kernels(mj_models, batch: int, naconmax: int, njmax: int, device=Non
   with _LOADS_LOCK:
     _PENDING.add(pending)
   try:
-    todo = [x for m in mj_models for x in step_modules(m, batch, naconmax, njmax, device, batched)]
+    todo = [x for b in dict.fromkeys(int(b) for b in batches) for m in mj_models
+            for x in step_modules(m, b, b * int(contacts_per_grasp), njmax, device, batched)]
     futures = []
     with _LOADS_LOCK:
       for module, block_dim in dict.fromkeys(todo):
