@@ -326,14 +326,15 @@ def _toml(d: dict) -> str:
 
 
 @pytest.mark.slow
-def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path, monkeypatch):
+def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, monkeypatch):
   """--overlap on (what a GPU beside C MuJoCo labels gets): the networks are initialised in a thread
-  during the data stages and handed to their stages; evaluate's scoring programs compile into the
-  persistent cache while the outcome networks train, and evaluate loads them."""
+  during the data stages and handed to their stages; from the shape network's first step on, the
+  outcome stages' programs and evaluate's scoring programs compile into the persistent cache in
+  another, and the stages load them."""
   import threading
 
   import jax
-  from jax._src import monitoring
+  from jax._src import compiler, monitoring
   from dggn_jax import evaluate
   jax.clear_caches()  # programs an earlier test of this process compiled would hide what is measured
   evaluate._JITTED.clear()
@@ -361,6 +362,10 @@ def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path,
       evaluating.clear()
 
   monkeypatch.setattr(pipeline.Pipeline, "stage_evaluate", watched)
+  steps = []  # the threads that compiled a train step (a persistent-cache miss)
+  log_miss = compiler.log_persistent_cache_miss
+  monkeypatch.setattr(compiler, "log_persistent_cache_miss", lambda name, key: (
+      name == "jit_step" and steps.append(threading.current_thread().name), log_miss(name, key)))
   jax.monitoring.register_event_duration_secs_listener(on_duration)
   try:
     assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
@@ -374,6 +379,10 @@ def test_with_overlap_the_networks_and_scoring_programs_are_made_ahead(tmp_path,
   assert "error" not in ahead and ahead["programs"] == 2  # one call shape, both models
   assert ahead["compile_s"] > 0  # (the persistent cache is the new workdir's: it compiled)
   assert len(compiles) == ahead["programs"] and "evaluate" not in compiles, compiles  # made ahead only
+  for stage in ("train_dggn", "train_baseline"):
+    assert "error" not in rec[stage]["precompiled"] and rec[stage]["precompiled"]["programs"] == 3
+  # the shape network's step in its own thread (beside the labelling), the outcome networks' ahead
+  assert sorted(steps) == ["dggn-precompile", "dggn-precompile", "dggn-train_shape"], steps
 
 
 def test_report_says_why_a_category_is_not_in_the_tables():
@@ -558,19 +567,20 @@ def test_overlap_pays_only_for_c_labelling_with_an_accelerator(monkeypatch):
   assert not pipeline.overlap_pays(c_labels)
 
 
-@pytest.mark.parametrize("backend,first", [("mujoco", "objects"), ("mjx", "train_shape"), ("warp", "train_shape")])
-def test_ahead_work_waits_for_labelling_on_the_accelerator(tmp_path, monkeypatch, backend, first):
-  """--overlap auto with a GPU: with C MuJoCo labels the shape network trains beside the labelling
-  and the ahead work runs; with GPU labels neither (measured slower on an H100). The ahead work
-  itself: the networks' initialisers start with the pipeline beside C MuJoCo labelling, after the
-  labelling when it runs on the GPU (MuJoCo Warp's graph captures fail a launch beside them); the
-  scoring programs compile while the outcome networks train."""
+@pytest.mark.parametrize("backend", ["mujoco", "mjx", "warp"])
+def test_ahead_work_waits_for_labelling_on_the_accelerator(tmp_path, monkeypatch, backend):
+  """--overlap auto with a GPU: with C MuJoCo labels the shape network trains beside the labelling;
+  with GPU labels it does not (MuJoCo Warp's graph captures fail a launch beside them). The ahead
+  work runs with either: the networks' initialisers start with the pipeline beside C MuJoCo
+  labelling only (beside GPU labelling or a training's start measured slower on an H100); the
+  later stages' programs compile from the shape network's first step on (which the stub here has
+  not: then from the first outcome stage on)."""
   import jax
   monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # what a Warp recipe's pipeline sets
   recipe = load_recipe("quickstart", [f'label.job.backend="{backend}"', f'eval_label.job.backend="{backend}"'])
   monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
   beside, ahead = pipeline.overlap_modes(recipe, "auto")
-  assert (beside, ahead) == (backend == "mujoco", backend == "mujoco")
+  assert (beside, ahead) == (backend == "mujoco", True)
   assert pipeline.overlap_modes(recipe, "off") == (False, False) and pipeline.overlap_modes(recipe, "on") == (True, True)
   with pytest.raises(ValueError, match="auto, on or off"):
     pipeline.overlap_modes(recipe, "yes")
@@ -578,16 +588,16 @@ def test_ahead_work_waits_for_labelling_on_the_accelerator(tmp_path, monkeypatch
   events = []
   _stub_stages(pipe, monkeypatch, events, seconds=0.01)
   monkeypatch.setattr(pipe, "_start_prebuild", lambda order: events.append(("prebuild", "start", tuple(order))))
-  monkeypatch.setattr(pipe, "_start_precompile", lambda plan: events.append(("precompile", "start", plan)))
+  monkeypatch.setattr(pipe, "_start_precompile", lambda order: events.append(("precompile", "start", tuple(order))))
   pipe.run(pipeline.STAGES)
   starts = [n for n, what, _ in events if what == "start"]
-  prebuild = next(e for e in events if e[0] == "prebuild")
-  assert starts.count("prebuild") == 1 and prebuild[2] == pipeline.STAGES[pipeline.STAGES.index(first):]
   if backend == "mujoco":  # (train_shape beside: it starts before the labelling ends)
-    assert starts.index("prebuild") == 0
+    assert starts.count("prebuild") == 1 and starts.index("prebuild") == 0
+    assert next(e for e in events if e[0] == "prebuild")[2] == pipeline.STAGES
   else:
-    assert starts.index("eval_label") < starts.index("prebuild") < starts.index("train_shape")
+    assert "prebuild" not in starts
   assert starts.index("train_shape") < starts.index("precompile") < starts.index("train_dggn")
+  assert next(e for e in events if e[0] == "precompile")[2] == pipeline.STAGES
   # Nothing ahead with "off", nor on a CPU-only machine with "auto".
   monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
   assert pipeline.overlap_modes(recipe, "auto") == (False, False)

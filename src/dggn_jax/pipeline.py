@@ -62,19 +62,20 @@ def overlap_pays(recipe: Recipe) -> bool:
 
 def overlap_modes(recipe: Recipe, choice: str) -> tuple[bool, bool]:
   """(beside, ahead) for ``--overlap`` ``choice``: ``beside`` trains the shape network while the
-  labelling runs; ``ahead`` initialises the networks and compiles the scoring programs in threads
-  while other stages run (never beside labelling on the accelerator: then after it). on: both;
-  off: neither; auto: both where the shape network beside the labelling pays (``overlap_pays``:
-  C MuJoCo labels, an accelerator). Not after GPU labelling: on a bare H100 with MuJoCo Warp
-  labels (vr101, 2026-12-22) the initialisers beside train_shape cost it 600 of 7,400 steps, and
-  the scoring programs compiling beside train_dggn stretched its own compile from 28 to 77 s,
-  leaving 100 steps of its 50 s budget; on a CPU the threads would take the training's cores."""
+  labelling runs; ``ahead`` compiles the later stages' programs in a thread (``Pipeline.
+  _start_precompile``: from the shape network's first step on, once the labels exist) and, beside
+  C MuJoCo labelling, initialises the networks in another. on: both; off: neither; auto: ``ahead``
+  wherever JAX has an accelerator, ``beside`` where it pays too (``overlap_pays``: C MuJoCo labels).
+  On a CPU the threads would take the training's cores. Nothing ahead runs beside a stage's own
+  compile or GPU labelling: on a bare H100 with MuJoCo Warp labels (vr101, 2026-12-22) the
+  initialisers beside train_shape's start cost it 600 of 7,400 steps, and the scoring programs
+  compiling beside train_dggn's start stretched its own compile from 28 to 77 s."""
   if choice not in ("auto", "on", "off"):
     raise ValueError(f"overlap must be auto, on or off, got {choice!r}")
   if choice != "auto":
     return choice == "on", choice == "on"
-  pays = overlap_pays(recipe)
-  return pays, pays
+  import jax
+  return overlap_pays(recipe), jax.default_backend() != "cpu"
 
 
 def objects_dir(recipe: Recipe, workdir: Path) -> Path:
@@ -89,9 +90,9 @@ class Pipeline:
     """``overlap``: train the shape network (``train_shape``) in a thread while ``label`` and
     ``eval_label`` run, which it does not need; worth it when they label on the CPU (C MuJoCo)
     and training runs on an accelerator (``overlap_pays``). ``ahead`` (default: as ``overlap``):
-    initialise the networks in a thread while the data stages run (after the labelling when it
-    labels on the accelerator) and compile evaluate's and plan's scoring programs while the
-    outcome networks train (``overlap_modes``)."""
+    compile the outcome stages' and the scoring programs in a thread while the shape network
+    trains (``_start_precompile``) and, when C MuJoCo labels, initialise the networks in another
+    while the data stages run (``overlap_modes``)."""
     self.recipe, self.workdir, self.progress, self.overlap = recipe, Path(workdir), progress, overlap
     self.ahead = overlap if ahead is None else ahead
     if "warp" in [recipe.label_job(w).backend for w in ("label", "eval_label")] + [recipe.plan.backend]:
@@ -104,9 +105,14 @@ class Pipeline:
     self._prebuilt: dict = {}  # (model, stage) -> its initial (graphdef, params), or the error
     self._prebuilder: threading.Thread | None = None
     self._precompiler: threading.Thread | None = None
-    self._precompiled: dict | None = None  # what the precompiling thread did
+    self._precompiled: dict | None = None  # what the precompiling thread did for evaluate and plan
+    self._precompiled_runs: dict = {}  # training stage -> what it did for that stage
+    self._compiled_ahead: dict = {}  # training stage -> Event, set when its programs are compiled
+    self._labels_done = threading.Event()  # no label stage of the run is left: the labels are final
+    self._order: list[str] = []  # the stages of the run under way
     self._warp_kernels: dict | None = None  # what the early MuJoCo Warp kernel compile did
     self._searched = None  # the planning searches (plan and the precompiling thread both ask)
+    self._executor = None  # (plan's simulator, its scenes): made by evaluate or plan (_plan_executor)
     self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
     self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
     self._check_recipe()
@@ -173,24 +179,29 @@ class Pipeline:
     self._stop.clear()  # a run that failed earlier on this object left it set
     if self.overlap:
       self._refuse_overlap_with_warp(order)
-    # the networks' initialisers in a thread: from the start beside C MuJoCo labelling, after the
-    # labelling when it runs on the accelerator (MJX; Warp's graph captures admit no launch beside)
-    on_accelerator = [i for i, s in enumerate(order) if s in BESIDE_SHAPE and self._labels_on_accelerator(s)]
-    prebuild_at = max(on_accelerator, default=-1) + 1 if self.ahead and any(s in order for s in TRAIN_RUNS) else None
+    self._order = order
+    # the networks' initialisers in a thread from the start, beside C MuJoCo labelling only: beside
+    # GPU labelling (MJX, Warp: its graph captures admit no launch beside) or a training stage's
+    # start they cost more than they save (overlap_modes)
+    labels = [s for s in order if s in BESIDE_SHAPE]
+    prebuild = self.ahead and labels and not any(self._labels_on_accelerator(s) for s in labels) \
+        and any(s in order for s in TRAIN_RUNS)
     beside = None  # (thread, outcome box) of train_shape while it runs beside the labelling
     try:
       for i, stage in enumerate(order):
+        if not any(s in BESIDE_SHAPE for s in order[i:]):
+          self._labels_done.set()  # (the precompiling thread waits for the final labels)
         if beside is not None and (stage not in BESIDE_SHAPE or "error" in beside[1]):
           times["train_shape"] = self._join(beside)  # a failure beside is raised before the next stage
           beside = None
-        if i == prebuild_at:
-          self._start_prebuild(order[i:])
+        if i == 0 and prebuild:
+          self._start_prebuild(order)
         if stage != "objects" and "label" in order[i:]:
           self._start_warp_kernels()
         if stage in times:  # train_shape, done beside the labelling
           continue
-        if self.ahead and stage in ("train_dggn", "train_baseline") and {"evaluate", "plan"} & set(order):
-          self._start_precompile("plan" in order)  # while the outcome networks train (once)
+        if self.ahead and stage in ("train_dggn", "train_baseline", "evaluate", "plan"):
+          self._start_precompile(order)  # unless train_shape's first step has started it (once)
         if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
           label_stages = [s for s in order if s in BESIDE_SHAPE]
           beside = self._beside("train_shape", order.index("train_shape"), len(order), label_stages)
@@ -199,6 +210,7 @@ class Pipeline:
       if beside is not None:
         times["train_shape"] = self._join(beside)
         beside = None
+      self._labels_done.set()
     except BaseException as e:
       if beside is not None:
         self._stop_beside(beside[0], signal=isinstance(e, KeyboardInterrupt))
@@ -448,9 +460,12 @@ class Pipeline:
       self._params.pop((model, stage), None)  # its checkpoint is about to change
     init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
     initial, ahead_s = self._take_prebuilt(model, stage)
+    waited = self._wait_compiled_ahead(stage_name)
+    # the shape network's first step compiled: the later stages' programs compile beside its training
+    on_compiled = (lambda: self._start_precompile(self._order)) if self.ahead and stage_name == "train_shape" else None
     out = train_stage(self.model_config(model), cfg, self.stage_data(grasps=stage == "outcome"),
                       self.run_dir(model, stage), init_params=init, progress=self.progress,
-                      should_stop=self._stop.is_set, initial=initial)
+                      should_stop=self._stop.is_set, initial=initial, on_compiled=on_compiled)
     params = out.pop("params")
     if out["out_of_time"] and self._stop.is_set():  # stopped because a stage beside it failed
       raise KeyboardInterrupt(f"{stage_name} stopped at step {out['step']} (checkpointed)")
@@ -458,7 +473,19 @@ class Pipeline:
       self._params[model, stage] = params  # those of its last checkpoint: no restore to read them
     if ahead_s is not None:
       out["initialised_ahead_s"] = ahead_s
+    if stage_name in self._precompiled_runs:
+      out["precompiled"] = dict(self._precompiled_runs[stage_name], waited_s=waited)
     return out
+
+  def _wait_compiled_ahead(self, stage_name: str) -> float:
+    """Waits until the precompiling thread has compiled that stage's programs, if it is to (the
+    stage would otherwise compile the same programs beside it); the seconds waited."""
+    done = self._compiled_ahead.get(stage_name)
+    t0 = time.perf_counter()
+    while done is not None and not done.wait(0.1):
+      if self._precompiler is None or not self._precompiler.is_alive():
+        break
+    return round(time.perf_counter() - t0, 2)
 
   def _start_prebuild(self, order: list[str]) -> None:
     """Initialise the networks of the training stages in ``order`` that start afresh (no
@@ -553,41 +580,74 @@ class Pipeline:
         shapes.append((evaluate.call_rows(m, k, batch), k))
     return list(dict.fromkeys(shapes))
 
-  def _start_precompile(self, plan: bool) -> None:
-    """Compile evaluate's and plan's scoring programs for both models in a thread, into JAX's
-    persistent compilation cache, while the outcome networks train (the GPU is busy, the host's
-    cores are not); evaluate waits for it, then loads them instead of compiling (on the H200 the
-    two stages compiled for 63 of their 107 s). Only with the persistent cache on."""
+  def _start_precompile(self, order: list[str]) -> None:
+    """Compile, in a thread and into JAX's persistent compilation cache, the programs of the stages
+    of ``order`` still to come: the train step, validation sampler and evaluation of each outcome
+    network that starts afresh (``loop.precompile_stage``), then evaluate's and plan's scoring
+    programs for both models. Started once: when the shape network's first step has compiled
+    (``_train``; it then compiles beside the training, whose GPU steps leave the host's cores
+    idle), else when the first later stage begins. It waits for the labels to be final (with C
+    MuJoCo labels the shape network trains beside the labelling). A training stage waits for its
+    programs (``_wait_compiled_ahead``), evaluate and plan for the thread, then load them instead
+    of compiling (on an H100, vr101: train_dggn compiled for 28 of its 50 s budget, evaluate for
+    27 of 34 s). Only with the persistent cache on."""
     import jax
     if not jax.config.jax_compilation_cache_dir or self._precompiler is not None:
       return
+    runs = [s for s in order if s in ("train_dggn", "train_baseline") and self.checkpoint_step(*TRAIN_RUNS[s]) is None]
+    scoring = {"evaluate", "plan"} & set(order)
+    if not runs and not scoring:
+      return
+    for stage in runs:
+      self._compiled_ahead[stage] = threading.Event()
 
     def work():
-      from jax.sharding import NamedSharding, PartitionSpec
-      from dggn_jax import evaluate
-      from dggn_jax.models import build
-      from dggn_jax.train.steps import data_mesh
-      t0, c0 = time.perf_counter(), compile_clock.seconds()
-      try:
-        _, views, _ = self.test_data()
-        height, width = views.depth.shape[-2:]
-        calls = self.scoring_calls(plan)
-        # the trained parameters are replicated over the data mesh: that sharding is in the program
-        rep = NamedSharding(data_mesh(), PartitionSpec())
-        for model in ("baseline", "dggn"):
-          graphdef, abstract = build(self.model_config(model), abstract=True)
-          abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
-          for m, k in calls:
-            if self._stop.is_set():
-              return
-            evaluate.precompile_grouped(graphdef, abstract, m, k, height, width)
-        self._precompiled = {"programs": 2 * len(calls), "seconds": round(time.perf_counter() - t0, 2),
-                             "compile_s": round(compile_clock.seconds() - c0, 2)}
-      except Exception as e:  # noqa: BLE001 - evaluate and plan then compile for themselves
-        self._precompiled = {"error": f"{type(e).__name__}: {e}"[:300]}
+      from dggn_jax.train.loop import precompile_stage
+      self._labels_done.wait()
+      for stage in runs:
+        t0, c0 = time.perf_counter(), compile_clock.seconds()
+        try:
+          if self._stop.is_set():
+            return
+          model, part = TRAIN_RUNS[stage]
+          n = precompile_stage(self.model_config(model), self.recipe.training(model, part), self.stage_data())
+          self._precompiled_runs[stage] = {"programs": n, "seconds": round(time.perf_counter() - t0, 2),
+                                           "compile_s": round(compile_clock.seconds() - c0, 2)}
+        except Exception as e:  # noqa: BLE001 - the stage then compiles for itself
+          self._precompiled_runs[stage] = {"error": f"{type(e).__name__}: {e}"[:300]}
+        finally:
+          self._compiled_ahead[stage].set()
+      if scoring and not self._stop.is_set():
+        self._precompile_scoring("plan" in order)
 
     self._precompiler = threading.Thread(target=work, name="dggn-precompile", daemon=True)
     self._precompiler.start()
+
+  def _precompile_scoring(self, plan: bool) -> None:
+    """Evaluate's (and with ``plan``, plan's) scoring programs for both models (``scoring_calls``)."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec
+    from dggn_jax import evaluate
+    from dggn_jax.models import build
+    from dggn_jax.train.steps import data_mesh
+    t0, c0 = time.perf_counter(), compile_clock.seconds()
+    try:
+      _, views, _ = self.test_data()
+      height, width = views.depth.shape[-2:]
+      calls = self.scoring_calls(plan)
+      # the trained parameters are replicated over the data mesh: that sharding is in the program
+      rep = NamedSharding(data_mesh(), PartitionSpec())
+      for model in ("baseline", "dggn"):
+        graphdef, abstract = build(self.model_config(model), abstract=True)
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
+        for m, k in calls:
+          if self._stop.is_set():
+            return
+          evaluate.precompile_grouped(graphdef, abstract, m, k, height, width)
+      self._precompiled = {"programs": 2 * len(calls), "seconds": round(time.perf_counter() - t0, 2),
+                           "compile_s": round(compile_clock.seconds() - c0, 2)}
+    except Exception as e:  # noqa: BLE001 - evaluate and plan then compile for themselves
+      self._precompiled = {"error": f"{type(e).__name__}: {e}"[:300]}
 
   def _wait_precompile(self) -> dict | None:
     """Waits for the precompiling thread; what it did (None if it did not run)."""
@@ -628,6 +688,8 @@ class Pipeline:
     if (hit := self._cached(path, fp)) is not None:
       return {"cached": True, "dggn_all": _all(hit["outcome"]["dggn"])}
     cfg = self.recipe.evaluate
+    if "plan" in self._order and self._cached(layout.planning_file(self.workdir), self._fingerprint("plan")) is None:
+      self._plan_executor()[0].start()  # plan's C MuJoCo workers start while evaluate scores
     ahead = self._wait_precompile()
     scenes, views, grasps = self.test_data()
     if int(grasps.label.shape[0]) == 0:
@@ -674,8 +736,6 @@ class Pipeline:
     import jax
     from dggn_jax import plan_eval
     from dggn_jax.models import build
-    from dggn_jax.sim.cli import _workdir_scenes
-    from dggn_jax.sim.executor import SceneExecutor
     path = layout.planning_file(self.workdir)
     fp = self._fingerprint("plan")
     if self._cached(path, fp) is not None:
@@ -684,20 +744,14 @@ class Pipeline:
     self._wait_precompile()
     scenes, views, _ = self.test_data()
     searches = self._searches()
-    used = sorted(set(searches.scene.tolist()))
-    triples = _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), ["test"])
-    by_id = {t[0]: t for t in triples}
-    job = self.recipe.label_job("eval_label")
-    backend = cfg.backend or job.backend
-    executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
-                             backend=backend, gripper=self.recipe.gripper, batch_size=job.batch_size,
-                             processes=job.processes)
+    executor, used = self._plan_executor()
+    backend = executor.backend
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])
     tables, trajectories, timings = {}, {}, {}
     with executor:  # ends its C MuJoCo worker processes, if it started any
-      executor.start()  # the workers start while the first scoring network compiles
+      executor.start()  # (started with evaluate, or now: while the first scoring network compiles)
       for model in ("baseline", "dggn"):
         graphdef, _ = build(self.model_config(model), abstract=True)
         params = self.params(model, "outcome")
@@ -717,6 +771,7 @@ class Pipeline:
                 f"({row['seconds']:.0f} s: scoring {spent['score_s']:.0f} s, simulating {spent['grasps']} "
                 f"poses {spent['execute_s']:.0f} s)", flush=True)
       timings["pool_startup_s"] = executor.pool_startup_s  # None: no worker processes
+    self._executor = None  # closed: a later run makes another
     for name, t in tables.items():
       t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
     from dggn_jax.io import atomic_write_npz
@@ -726,6 +781,23 @@ class Pipeline:
     atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene)),
                              "backend": backend, "timings": timings})
     return {name: {m: t[m]["all"] for m in ("baseline", "dggn")} for name, t in tables.items()}
+
+  def _plan_executor(self):
+    """(executor, the test scenes it simulates) for plan: the simulator of the planners' poses over
+    the test scenes the searches start in, made once per pipeline run (evaluate makes it and
+    starts its C MuJoCo workers, ~13 s on an H100 host's cores, while it scores on the GPU)."""
+    if self._executor is None:
+      from dggn_jax.sim.cli import _workdir_scenes
+      from dggn_jax.sim.executor import SceneExecutor
+      scenes, _, _ = self.test_data()
+      used = sorted(set(self._searches().scene.tolist()))
+      by_id = {t[0]: t for t in _workdir_scenes(self.workdir, objects_dir(self.recipe, self.workdir), ["test"])}
+      job = self.recipe.label_job("eval_label")
+      executor = SceneExecutor([by_id[scenes[i].scene_id] for i in used], self.recipe.trial_settings("eval_label"),
+                               backend=self.recipe.plan.backend or job.backend, gripper=self.recipe.gripper,
+                               batch_size=job.batch_size, processes=job.processes)
+      self._executor = (executor, used)
+    return self._executor
 
   def stage_report(self) -> dict:
     from dggn_jax import report

@@ -146,9 +146,56 @@ class _Best:
     return {"metric": self.metric, "value": self.value, "step": self.step}
 
 
+class _Programs:
+  """What a stage runs, made the same way for training (``train_stage``) and for compiling ahead
+  (``precompile_stage``): the optimiser, the jitted train step, validation sampler and evaluation,
+  and the samplers' inputs (``views_data`` is their views; not yet placed on the mesh)."""
+
+  def __init__(self, graphdef, model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, params,
+               views_data, mesh):
+    self.tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
+    sample, self.inputs = make_sampler(data, cfg, "train", cfg.batch_size, views_data)
+    self.step = steps.make_train_step(graphdef, model_cfg, cfg, self.tx, sample, mesh)
+    self.evaluate = steps.make_eval_fn(graphdef, model_cfg, cfg)
+    val_sample, self.val_inputs = make_sampler(data, cfg, "val", cfg.batch_size, views_data)
+    self.val_sample = jax.jit(val_sample)
+
+
+def precompile_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData) -> int:
+  """Compile the programs ``train_stage`` will run for this stage (train step, validation sampler,
+  evaluation) from shapes alone, into JAX's persistent compilation cache, without running them or
+  placing any data on the device (the training inputs' few small index arrays aside): the stage
+  then loads them instead of compiling (on an H100 the DGGN outcome stage compiled for 28 s of its
+  50 s budget). Only useful with the persistent cache on (``jax_compilation_cache_dir``).
+
+  The shapes carry the shardings ``train_stage`` gives the real arrays (the state and the inputs
+  replicated over the data mesh, the keys uncommitted): they are part of the program. Returns
+  the number of programs compiled.
+  """
+  mesh = steps.data_mesh()
+  replicated = NamedSharding(mesh, P())
+
+  def like(tree, sharding=replicated):
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+        x.shape, jax.dtypes.canonicalize_dtype(x.dtype), sharding=sharding,
+        weak_type=bool(getattr(x, "weak_type", False))), tree)
+
+  graphdef, params = build(model_cfg, cfg.seed, abstract=True)
+  progs = _Programs(graphdef, model_cfg, cfg, data, params, like(data.views), mesh)
+  state = like(jax.eval_shape(lambda p: steps.init_state(p, progs.tx), params))
+  key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+  progs.step.lower(state, key, like(progs.inputs)).compile()
+  val = progs.val_sample.lower(key, like(progs.val_inputs)).compile()
+  batch = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s, weak_type=x.weak_type),
+                       jax.eval_shape(progs.val_sample, key, like(progs.val_inputs)), val.output_shardings)
+  progs.evaluate.lower(state.params, batch).compile()
+  return 3
+
+
 def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workdir: str | Path, *,
                 init_params: dict | None = None, resume: bool = True, progress: bool = True,
-                stop_after: int | None = None, should_stop=None, initial: tuple | None = None) -> dict:
+                stop_after: int | None = None, should_stop=None, initial: tuple | None = None,
+                on_compiled=None) -> dict:
   """Train one stage; returns the final validation metrics (and ``params`` under key "params").
 
   ``should_stop``: a function polled at logged steps; when it returns True the run checkpoints and
@@ -158,6 +205,8 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   ``stop_after``: leave after this many steps of this call (for tests of resumption).
   ``initial``: ``build(model_cfg, cfg.seed)`` made ahead (its ~75 initialiser programs compile for
   10-20 s; a pipeline builds them while earlier stages run); used unless the run resumes.
+  ``on_compiled``: called once, when the first step of this call has compiled and been launched
+  (a pipeline then compiles later stages' programs beside the training; ``precompile_stage``).
 
   With ``cfg.keep_best`` the returned ``params`` are those of the best validation pass (under
   ``layout.best_dir(workdir)``; which one: key "best"), the metrics still the last pass's.
@@ -185,20 +234,16 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
   if init_params is not None and not resuming:
     # copies: the train step donates its state, and the caller keeps using init_params
     params = jax.tree.map(lambda a, b: jnp.array(b, a.dtype, copy=True), params, init_params)
-  tx = steps.make_optimizer(cfg, params, trainable_part(model_cfg, cfg))
   replicated = NamedSharding(mesh, P())
+  views_data = jax.device_put(data.views, replicated)  # once: both samplers' inputs share it
+  progs = _Programs(graphdef, model_cfg, cfg, data, params, views_data, mesh)
+  tx, step_fn, evaluate, val_sample = progs.tx, progs.step, progs.evaluate, progs.val_sample
   if resuming:
     state = ckpt.restore(steps.abstract_state(params, tx, replicated))
   else:
     state = jax.device_put(steps.init_state(params, tx), replicated)
   start = int(state.step)
-  views_data = jax.device_put(data.views, replicated)  # once: both samplers' inputs share it
-  sample, inputs = make_sampler(data, cfg, "train", cfg.batch_size, views_data)
-  inputs = jax.device_put(inputs, replicated)
-  step_fn = steps.make_train_step(graphdef, model_cfg, cfg, tx, sample, mesh)
-  evaluate = steps.make_eval_fn(graphdef, model_cfg, cfg)
-  val_sample, val_inputs = make_sampler(data, cfg, "val", cfg.batch_size, views_data)
-  val_sample, val_inputs = jax.jit(val_sample), jax.device_put(val_inputs, replicated)
+  inputs, val_inputs = jax.device_put((progs.inputs, progs.val_inputs), replicated)
   val_batches = [val_sample(jax.random.PRNGKey(VAL_KEY + i), val_inputs) for i in range(cfg.val_batches)]
   best = _Best(cfg, keeper, start, resuming) if cfg.keep_best else None
   key = jax.random.PRNGKey(cfg.seed)
@@ -214,6 +259,8 @@ def train_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData, workd
     step = start
     while step < end:
       new_state, metrics = step_fn(state, key, inputs)
+      if on_compiled is not None and step == start:  # the step's program is compiled (it runs on)
+        on_compiled()
       step += 1
       saving = step % cfg.checkpoint_every == 0 or step == end
       if step % cfg.log_every == 0 or saving:  # never checkpoint an unchecked state
