@@ -124,3 +124,40 @@ def test_a_precompiled_scoring_program_is_loaded_not_compiled(setup, tmp_path):
     compilation_cache.reset_cache()
     jax.config.update("jax_compilation_cache_dir", saved[0])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])
+
+
+def test_a_precompiled_shape_quality_program_is_loaded_not_compiled(setup, tmp_path, monkeypatch):
+  """precompile_shape_quality compiles the program shape_quality calls (the same HLO: uncommitted
+  inputs of the views' and voxels' dtypes) into the persistent cache, where the call finds it."""
+  import jax
+  from jax._src import compilation_cache, compiler
+  from jax.sharding import NamedSharding, PartitionSpec
+  from dggn_jax.train.steps import data_mesh
+  data, graphdef, params, _, _ = setup
+  rep = NamedSharding(data_mesh(), PartitionSpec())
+  params = jax.device_put(params, rep)  # as training leaves them
+  abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), params)
+  views = data.views
+  res = train_worker.TINY.voxel_grid.resolution
+  voxels = np.zeros((views.rgb.shape[0], res, res, res), np.uint8)  # as the renders store them
+  want = evaluate.shape_quality(graphdef, params, train_worker.TINY, views, voxels, [0, 2], batch=4)
+  missed = []
+  log_miss = compiler.log_persistent_cache_miss
+  monkeypatch.setattr(compiler, "log_persistent_cache_miss", lambda n, k: (missed.append(n), log_miss(n, k)))
+  saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+  compilation_cache.reset_cache()
+  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+  try:
+    evaluate._JITTED.clear()
+    evaluate.precompile_shape_quality(graphdef, abstract, train_worker.TINY, views, voxels, batch=4)
+    assert missed == ["jit_run"], missed
+    evaluate._JITTED.clear()  # nothing in memory: the call must look in the cache
+    missed.clear()
+    q = evaluate.shape_quality(graphdef, params, train_worker.TINY, views, voxels, [0, 2], batch=4)
+    assert "jit_run" not in missed, missed
+    assert q == want
+  finally:
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", saved[0])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])

@@ -362,10 +362,10 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
       evaluating.clear()
 
   monkeypatch.setattr(pipeline.Pipeline, "stage_evaluate", watched)
-  steps = []  # the threads that compiled a train step (a persistent-cache miss)
+  missed = {"jit_step": [], "jit_run": []}  # threads that compiled a train step / the shape quality
   log_miss = compiler.log_persistent_cache_miss
   monkeypatch.setattr(compiler, "log_persistent_cache_miss", lambda name, key: (
-      name == "jit_step" and steps.append(threading.current_thread().name), log_miss(name, key)))
+      name in missed and missed[name].append(threading.current_thread().name), log_miss(name, key)))
   jax.monitoring.register_event_duration_secs_listener(on_duration)
   try:
     assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
@@ -376,13 +376,14 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
   assert rec["train_shape"]["beside"] == ["label", "eval_label"]
   assert all(rec[s]["initialised_ahead_s"] >= 0 for s in ("train_shape", "train_dggn", "train_baseline"))
   ahead = rec["evaluate"]["precompiled"]
-  assert "error" not in ahead and ahead["programs"] == 2  # one call shape, both models
+  assert "error" not in ahead and ahead["programs"] == 3  # one call shape, both models; shape quality
   assert ahead["compile_s"] > 0  # (the persistent cache is the new workdir's: it compiled)
-  assert len(compiles) == ahead["programs"] and "evaluate" not in compiles, compiles  # made ahead only
+  assert len(compiles) == 2 and "evaluate" not in compiles, compiles  # made ahead only
   for stage in ("train_dggn", "train_baseline"):
     assert "error" not in rec[stage]["precompiled"] and rec[stage]["precompiled"]["programs"] == 3
   # the shape network's step in its own thread (beside the labelling), the outcome networks' ahead
-  assert sorted(steps) == ["dggn-precompile", "dggn-precompile", "dggn-train_shape"], steps
+  assert sorted(missed["jit_step"]) == ["dggn-precompile", "dggn-precompile", "dggn-train_shape"], missed
+  assert missed["jit_run"] == ["dggn-precompile"], missed  # evaluate's shape quality, ahead
 
 
 def test_report_says_why_a_category_is_not_in_the_tables():

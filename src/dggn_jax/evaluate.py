@@ -203,6 +203,24 @@ def _shape_metrics(graphdef, model_cfg: ModelConfig, near: float, far: float):
   return run
 
 
+def _shape_fn(graphdef, model_cfg: ModelConfig, near: float, far: float):
+  return _cached_jit("shape", graphdef, lambda: _shape_metrics(graphdef, model_cfg, near, far),
+                     repr(model_cfg), float(near), float(far))
+
+
+def precompile_shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, voxels,
+                             batch: int = 16) -> None:
+  """Compile the program ``shape_quality`` calls on ``views`` and ``voxels`` (arrays, or anything
+  with their shape and dtype) at ``batch``, without running it: with JAX's persistent compilation
+  cache on, a later call loads it. params: as for ``precompile_grouped``."""
+  S, _, H, W = views.depth.shape
+  b = _pad_to(S, batch)
+  like = lambda x, *shape: jax.ShapeDtypeStruct(shape, jax.dtypes.canonicalize_dtype(x.dtype))
+  _shape_fn(graphdef, model_cfg, views.near, views.far).lower(
+      params, like(views.rgb, b, H, W, 3), like(views.depth, b, H, W), like(views.view, b, 4, 4),
+      like(views.projection, b, 4, 4), like(voxels, b, *voxels.shape[1:])).compile()
+
+
 def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, voxels: np.ndarray,
                   view_ids, batch: int = 16) -> dict:
   """Single-view shape quality: voxel IoU vs ground truth, and the projection's depth/mask error.
@@ -210,8 +228,7 @@ def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, v
   voxels: (S, R, R, R) ground truth; view_ids: the views to reconstruct from (each scene, each view).
   Returns the mean voxel IoU and mean foreground depth L1 (m) over scenes x views.
   """
-  run = _cached_jit("shape", graphdef, lambda: _shape_metrics(graphdef, model_cfg, views.near, views.far),
-                    repr(model_cfg), float(views.near), float(views.far))
+  run = _shape_fn(graphdef, model_cfg, views.near, views.far)
   ious, l1s = [], []
   S = views.rgb.shape[0]
   batch = _pad_to(S, batch)

@@ -632,7 +632,7 @@ class Pipeline:
     from dggn_jax.train.steps import data_mesh
     t0, c0 = time.perf_counter(), compile_clock.seconds()
     try:
-      _, views, _ = self.test_data()
+      scenes, views, _ = self.test_data()
       height, width = views.depth.shape[-2:]
       calls = self.scoring_calls(plan)
       # the trained parameters are replicated over the data mesh: that sharding is in the program
@@ -644,7 +644,12 @@ class Pipeline:
           if self._stop.is_set():
             return
           evaluate.precompile_grouped(graphdef, abstract, m, k, height, width)
-      self._precompiled = {"programs": 2 * len(calls), "seconds": round(time.perf_counter() - t0, 2),
+      # evaluate's single-view shape quality (the shape network's parameters, the same sharding)
+      voxels = self.voxels([scenes[0].scene_id])
+      graphdef, abstract = build(self.model_config("dggn"), abstract=True)
+      abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
+      evaluate.precompile_shape_quality(graphdef, abstract, self.recipe.model, views, voxels)
+      self._precompiled = {"programs": 2 * len(calls) + 1, "seconds": round(time.perf_counter() - t0, 2),
                            "compile_s": round(compile_clock.seconds() - c0, 2)}
     except Exception as e:  # noqa: BLE001 - evaluate and plan then compile for themselves
       self._precompiled = {"error": f"{type(e).__name__}: {e}"[:300]}
