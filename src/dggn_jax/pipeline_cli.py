@@ -112,13 +112,14 @@ def register(subparsers, name: str) -> None:
                    help="run only these stages (in pipeline order): " + ", ".join(STAGES))
     p.add_argument("--overlap", choices=("auto", "on", "off"), default="auto",
                    help="on: train the shape network while label and eval_label run (it does not need "
-                   "their grasps), initialise the networks and compile evaluate's and plan's programs in "
-                   "threads while other stages run; off: one thing at a time; auto: the shape network "
-                   "beside the labelling, and the rest, when both label with C MuJoCo (backend \"mujoco\": "
-                   "the CPU cores) and JAX has a GPU; all off otherwise: on a CPU-only machine they "
-                   "would share the cores, and after GPU labelling the threads slowed the training "
-                   "beside them (vr101, H100). MuJoCo Warp labels on a GPU refuse \"on\" (its "
-                   "CUDA-graph captures fail training launched beside them)")
+                   "their grasps), and do the ahead work: compile the outcome stages', evaluate's and "
+                   "plan's programs in a thread from the shape network's first step on (beside its "
+                   "training, into the persistent compile cache) and initialise the networks while C "
+                   "MuJoCo labels; off: one thing at a time; auto: the ahead work wherever JAX has a "
+                   "GPU, the shape network beside the labelling too when both label with C MuJoCo "
+                   "(backend \"mujoco\": the CPU cores); all off on a CPU-only machine, where the "
+                   "threads would share the training's cores. MuJoCo Warp labels on a GPU refuse "
+                   "\"on\" (its CUDA-graph captures fail training launched beside them)")
   p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                  help="override a recipe setting (TOML value), e.g. --set shape.steps=100 "
                  "--set 'model.projector_impl=\"pallas\"'; repeatable")
