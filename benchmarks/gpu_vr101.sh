@@ -4,7 +4,8 @@
 # by wall-clock budgets so the run fits one 10-minute command. The defaults are the evaluation
 # settings of experiments/results/vr101_h200 (C MuJoCo labels on the host's cores, 2 azimuths,
 # 4 planning repeats), so one call's tables compare with that longer three-call run; the shape
-# network trains beside the labelling (--overlap auto: C labels + a GPU). Extra arguments are
+# network trains beside the labelling (--overlap auto: C labels + a GPU), and with any labels the
+# outcome stages', evaluate's and plan's programs compile beside its training. Extra arguments are
 # passed to `dggn reproduce` after the defaults (e.g. --set plan.repeats=8 --set shape.time_budget_s=200;
 # with Warp labels, --set 'plan.backend="mujoco"' checks the planners' poses on the CPU cores instead;
 # --overlap on is refused with Warp labels, whose CUDA-graph captures fail training launched beside them).
