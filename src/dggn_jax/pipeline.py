@@ -203,8 +203,7 @@ class Pipeline:
         if self.ahead and stage in ("train_dggn", "train_baseline", "evaluate", "plan"):
           self._start_precompile(order)  # unless train_shape's first step has started it (once)
         if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
-          label_stages = [s for s in order if s in BESIDE_SHAPE]
-          beside = self._beside("train_shape", order.index("train_shape"), len(order), label_stages)
+          beside = self._beside("train_shape", order.index("train_shape"), len(order), labels)
           beside[0].start()  # after the assignment: an interrupt from here on finds the thread
         times[stage] = self._run_stage(stage, i, len(order))
       if beside is not None:
@@ -637,18 +636,17 @@ class Pipeline:
       calls = self.scoring_calls(plan)
       # the trained parameters are replicated over the data mesh: that sharding is in the program
       rep = NamedSharding(data_mesh(), PartitionSpec())
+      shapes = {}  # model -> (graphdef, its parameters' shapes with that sharding)
       for model in ("baseline", "dggn"):
         graphdef, abstract = build(self.model_config(model), abstract=True)
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
+        shapes[model] = graphdef, jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
         for m, k in calls:
           if self._stop.is_set():
             return
-          evaluate.precompile_grouped(graphdef, abstract, m, k, height, width)
-      # evaluate's single-view shape quality (the shape network's parameters, the same sharding)
-      voxels = self.voxels([scenes[0].scene_id])
-      graphdef, abstract = build(self.model_config("dggn"), abstract=True)
-      abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), abstract)
-      evaluate.precompile_shape_quality(graphdef, abstract, self.recipe.model, views, voxels)
+          evaluate.precompile_grouped(*shapes[model], m, k, height, width)
+      # evaluate's single-view shape quality, from the DGGN's (shape-stage) parameters
+      evaluate.precompile_shape_quality(*shapes["dggn"], self.recipe.model, views,
+                                        self.voxels([scenes[0].scene_id]))
       self._precompiled = {"programs": 2 * len(calls) + 1, "seconds": round(time.perf_counter() - t0, 2),
                            "compile_s": round(compile_clock.seconds() - c0, 2)}
     except Exception as e:  # noqa: BLE001 - evaluate and plan then compile for themselves
