@@ -24,3 +24,39 @@ def pytest_collection_modifyitems(config, items):
     name = item.path.name
     return HEAVY_FIRST.index(name) if name in HEAVY_FIRST else len(HEAVY_FIRST)
   items.sort(key=rank)  # stable: within a file, and among the rest, collection order is kept
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def compile_cache(tmp_path):
+  """A function that turns JAX's persistent compilation cache on, empty, in ``tmp_path/xla`` and
+  for every program (no minimum compile time); the process's own setting is back after the test."""
+  import jax
+  from jax._src import compilation_cache
+  saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
+
+  def enable():
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+  yield enable
+  compilation_cache.reset_cache()
+  jax.config.update("jax_compilation_cache_dir", saved[0])
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])
+
+
+@pytest.fixture
+def cache_misses(monkeypatch):
+  """(module name, thread name) of every program XLA compiles from here on that the persistent
+  compilation cache did not supply (JAX logs a miss for every compile while the cache is off too)."""
+  import threading
+
+  from jax._src import compiler
+  misses = []
+  log_miss = compiler.log_persistent_cache_miss
+  monkeypatch.setattr(compiler, "log_persistent_cache_miss", lambda name, key: (
+      misses.append((name, threading.current_thread().name)), log_miss(name, key)))
+  return misses

@@ -84,11 +84,10 @@ def test_binomial_standard_error_in_points():
   assert se_points(0) == 50.0  # no grasps: the widest error, not a division by zero
 
 
-def test_a_precompiled_scoring_program_is_loaded_not_compiled(setup, tmp_path):
+def test_a_precompiled_scoring_program_is_loaded_not_compiled(setup, compile_cache):
   """precompile_grouped from parameter shapes (with the sharding trained parameters have) puts the
   program grouped_logits will call into the persistent cache: the call then compiles nothing."""
   import jax
-  from jax._src import compilation_cache
   from jax.sharding import NamedSharding, PartitionSpec
   from dggn_jax import compile_clock
   from dggn_jax.train.steps import data_mesh
@@ -101,36 +100,27 @@ def test_a_precompiled_scoring_program_is_loaded_not_compiled(setup, tmp_path):
   actions = np.random.default_rng(0).normal(0, 0.05, (m, k, 6)).astype(np.float32)
   observe = lambda rows: (preprocess_rgbd(views.rgb[rows, 0], views.depth[rows, 0], views.near, views.far),
                           views.view[rows, 0], views.projection[rows, 0])
-  saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-  compilation_cache.reset_cache()
-  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-  try:
-    compile_clock.install()
-    evaluate._JITTED.clear()  # no program of this model in memory: the call must look in the cache
-    b0 = compile_clock.seconds(("backend",))
-    evaluate.precompile_grouped(graphdef, abstract, m, k, *views.depth.shape[-2:])
-    ahead = compile_clock.seconds(("backend",)) - b0
-    assert evaluate.call_rows(m, k, m * k) == m
-    jax.block_until_ready(observe(np.arange(m)))  # its own small programs, compiled here
-    t0 = compile_clock.seconds(("backend",))
-    got = evaluate.grouped_logits(graphdef, params, observe, actions, batch=m * k)
-    # loaded from the cache: what XLA still compiles is a tiny staging program or two
-    assert compile_clock.seconds(("backend",)) - t0 < 0.1 * ahead
-    want = np.asarray(apply(graphdef, params, "predict_grouped", *observe(np.arange(m))[:2], actions,
-                            observe(np.arange(m))[2]))
-    np.testing.assert_allclose(got, want, atol=1e-5)
-  finally:
-    compilation_cache.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", saved[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])
+  compile_cache()
+  compile_clock.install()
+  evaluate._JITTED.clear()  # no program of this model in memory: the call must look in the cache
+  b0 = compile_clock.seconds(("backend",))
+  evaluate.precompile_grouped(graphdef, abstract, m, k, *views.depth.shape[-2:])
+  ahead = compile_clock.seconds(("backend",)) - b0
+  assert evaluate.call_rows(m, k, m * k) == m
+  jax.block_until_ready(observe(np.arange(m)))  # its own small programs, compiled here
+  t0 = compile_clock.seconds(("backend",))
+  got = evaluate.grouped_logits(graphdef, params, observe, actions, batch=m * k)
+  # loaded from the cache: what XLA still compiles is a tiny staging program or two
+  assert compile_clock.seconds(("backend",)) - t0 < 0.1 * ahead
+  want = np.asarray(apply(graphdef, params, "predict_grouped", *observe(np.arange(m))[:2], actions,
+                          observe(np.arange(m))[2]))
+  np.testing.assert_allclose(got, want, atol=1e-5)
 
 
-def test_a_precompiled_shape_quality_program_is_loaded_not_compiled(setup, tmp_path, monkeypatch):
+def test_a_precompiled_shape_quality_program_is_loaded_not_compiled(setup, compile_cache, cache_misses):
   """precompile_shape_quality compiles the program shape_quality calls (the same HLO: uncommitted
   inputs of the views' and voxels' dtypes) into the persistent cache, where the call finds it."""
   import jax
-  from jax._src import compilation_cache, compiler
   from jax.sharding import NamedSharding, PartitionSpec
   from dggn_jax.train.steps import data_mesh
   data, graphdef, params, _, _ = setup
@@ -141,23 +131,13 @@ def test_a_precompiled_shape_quality_program_is_loaded_not_compiled(setup, tmp_p
   res = train_worker.TINY.voxel_grid.resolution
   voxels = np.zeros((views.rgb.shape[0], res, res, res), np.uint8)  # as the renders store them
   want = evaluate.shape_quality(graphdef, params, train_worker.TINY, views, voxels, [0, 2], batch=4)
-  missed = []
-  log_miss = compiler.log_persistent_cache_miss
-  monkeypatch.setattr(compiler, "log_persistent_cache_miss", lambda n, k: (missed.append(n), log_miss(n, k)))
-  saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-  compilation_cache.reset_cache()
-  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-  try:
-    evaluate._JITTED.clear()
-    evaluate.precompile_shape_quality(graphdef, abstract, train_worker.TINY, views, voxels, batch=4)
-    assert missed == ["jit_run"], missed
-    evaluate._JITTED.clear()  # nothing in memory: the call must look in the cache
-    missed.clear()
-    q = evaluate.shape_quality(graphdef, params, train_worker.TINY, views, voxels, [0, 2], batch=4)
-    assert "jit_run" not in missed, missed
-    assert q == want
-  finally:
-    compilation_cache.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", saved[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])
+  compile_cache()
+  cache_misses.clear()  # (the shape_quality call above compiled without the cache)
+  evaluate._JITTED.clear()
+  evaluate.precompile_shape_quality(graphdef, abstract, train_worker.TINY, views, voxels, batch=4)
+  assert [n for n, _ in cache_misses] == ["jit_run"], cache_misses
+  evaluate._JITTED.clear()  # nothing in memory: the call must look in the cache
+  cache_misses.clear()
+  q = evaluate.shape_quality(graphdef, params, train_worker.TINY, views, voxels, [0, 2], batch=4)
+  assert "jit_run" not in [n for n, _ in cache_misses], cache_misses
+  assert q == want

@@ -326,7 +326,7 @@ def _toml(d: dict) -> str:
 
 
 @pytest.mark.slow
-def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, monkeypatch):
+def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, monkeypatch, cache_misses):
   """--overlap on (what a GPU beside C MuJoCo labels gets): the networks are initialised in a thread
   during the data stages and handed to their stages; from the shape network's first step on, the
   outcome stages' programs and evaluate's scoring programs compile into the persistent cache in
@@ -334,7 +334,7 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
   import threading
 
   import jax
-  from jax._src import compiler, monitoring
+  from jax._src import monitoring
   from dggn_jax import evaluate
   jax.clear_caches()  # programs an earlier test of this process compiled would hide what is measured
   evaluate._JITTED.clear()
@@ -362,10 +362,6 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
       evaluating.clear()
 
   monkeypatch.setattr(pipeline.Pipeline, "stage_evaluate", watched)
-  missed = {"jit_step": [], "jit_run": []}  # threads that compiled a train step / the shape quality
-  log_miss = compiler.log_persistent_cache_miss
-  monkeypatch.setattr(compiler, "log_persistent_cache_miss", lambda name, key: (
-      name in missed and missed[name].append(threading.current_thread().name), log_miss(name, key)))
   jax.monitoring.register_event_duration_secs_listener(on_duration)
   try:
     assert dggn(["reproduce", "--recipe", str(recipe), "--workdir", str(work), "--no-progress",
@@ -382,6 +378,8 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
   for stage in ("train_dggn", "train_baseline"):
     assert "error" not in rec[stage]["precompiled"] and rec[stage]["precompiled"]["programs"] == 3
   # the shape network's step in its own thread (beside the labelling), the outcome networks' ahead
+  # the threads that compiled a train step / the shape quality (persistent-cache misses)
+  missed = {name: [t for n, t in cache_misses if n == name] for name in ("jit_step", "jit_run")}
   assert sorted(missed["jit_step"]) == ["dggn-precompile", "dggn-precompile", "dggn-train_shape"], missed
   assert missed["jit_run"] == ["dggn-precompile"], missed  # evaluate's shape quality, ahead
 

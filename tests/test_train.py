@@ -226,37 +226,28 @@ def test_a_workdir_without_renders_says_which_command_makes_them(tmp_path):
 
 
 @pytest.mark.parametrize("stage", ["shape", "outcome"])
-def test_a_precompiled_stage_loads_its_programs_and_trains_the_same(tmp_path, monkeypatch, stage):
+def test_a_precompiled_stage_loads_its_programs_and_trains_the_same(tmp_path, compile_cache, cache_misses,
+                                                                   stage):
   """precompile_stage compiles, from shapes alone, the very programs train_stage runs (the same
   HLO, shardings included), into the persistent cache: the stage then finds its train step,
   validation sampler and evaluation there instead of compiling them, and trains to the same state."""
   import dataclasses
 
-  from jax._src import compilation_cache, compiler
   from dggn_jax.train.loop import precompile_stage
   data = train_worker.data()
   cfg = dataclasses.replace(train_worker.config(2), stage=stage)
   model = dataclasses.replace(train_worker.TINY, use_geometry=stage == "shape")
   plain = train_stage(model, cfg, data, tmp_path / "plain", progress=False)  # no cache
   names = ("jit_step", "jit_evaluate", "jit__lambda")  # the train step, evaluation, val sampler
-  missed = []  # the programs the persistent cache did not hold, compiled then
-  log_miss = compiler.log_persistent_cache_miss
-  monkeypatch.setattr(compiler, "log_persistent_cache_miss",
-                      lambda name, key: (missed.append(name), log_miss(name, key)))
-  saved = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
-  compilation_cache.reset_cache()
-  jax.config.update("jax_compilation_cache_dir", str(tmp_path / "xla"))
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-  try:
-    assert precompile_stage(model, cfg, data) == 3
-    assert sorted(n for n in missed if n in names) == sorted(names), missed  # each compiled, ahead
-    jax.clear_caches()  # nothing in memory: train_stage must find them on disk
-    missed.clear()
-    out = train_stage(model, cfg, data, tmp_path / "ahead", progress=False)
-    assert not [n for n in missed if n in names], missed  # found in the cache, not compiled
-  finally:
-    compilation_cache.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", saved[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", saved[1])
+  compile_cache()
+  cache_misses.clear()  # (the run above compiled everything, without the cache)
+  assert precompile_stage(model, cfg, data) == 3
+  missed = [n for n, _ in cache_misses]  # the programs the cache did not hold, compiled then
+  assert sorted(n for n in missed if n in names) == sorted(names), missed  # each compiled, ahead
+  jax.clear_caches()  # nothing in memory: train_stage must find them on disk
+  cache_misses.clear()
+  out = train_stage(model, cfg, data, tmp_path / "ahead", progress=False)
+  missed = [n for n, _ in cache_misses]
+  assert not [n for n in missed if n in names], missed  # found in the cache, not compiled
   for a, b in zip(_leaves(out["params"]), _leaves(plain["params"]), strict=True):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
