@@ -33,12 +33,6 @@ from pathlib import Path
 import jax
 
 
-def _cache(path: Path) -> None:
-  from jax._src import compilation_cache
-  compilation_cache.reset_cache()
-  jax.clear_caches()
-  jax.config.update("jax_compilation_cache_dir", str(path))
-  jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _timed_stage(model_cfg, cfg, data, workdir, **kw) -> dict:
@@ -75,6 +69,7 @@ def run_part(part: str, args, tmp: Path) -> dict:
   programs are then in memory, not part of what is measured."""
   from dggn_jax import compile_clock
   from dggn_jax.models import build
+  from dggn_jax.pipeline_cli import enable_compile_cache
   from dggn_jax.train.loop import precompile_stage
   compile_clock.install()
   recipe, model, data = _setup(args.quick)
@@ -85,7 +80,7 @@ def run_part(part: str, args, tmp: Path) -> dict:
   shape = dataclasses.replace(recipe.training("dggn", "shape"), steps=10 ** 6, log_every=25,
                               eval_every=10 ** 6, checkpoint_every=10 ** 6, val_batches=2,
                               time_budget_s=args.budget)
-  _cache(tmp / f"cache_{part}")
+  enable_compile_cache(tmp / f"cache_{part}")  # as dggn reproduce has it, empty
   jax.block_until_ready(build(dggn, outcome.seed)[1])
   if part == "cold":
     return _timed_stage(dggn, outcome, data, tmp / part)
