@@ -5,9 +5,9 @@ real schema (``train.synthetic.make_synthetic``) with the paper-scale recipe's m
 
 1. cold: DGGN's outcome stage (``--steps`` steps, a fresh persistent compilation cache) compiles its
    own programs: its JAX compile seconds (``compile_clock``: tracing, lowering, XLA) and wall time.
-2. ahead: ``precompile_stage`` of the same stage into another fresh cache, then the stage with
-   JAX's in-memory caches cleared: the precompile's seconds, the stage's compile seconds (tracing
-   and lowering again, the programs loaded from the cache) and wall time.
+2. ahead: ``precompile_stage`` of the same stage into another fresh cache, then the stage in the
+   same process, as the pipeline runs it: the precompile's seconds, the stage's compile seconds
+   (tracing and lowering again, the programs loaded, not compiled) and wall time.
 3. beside: the shape stage trains for ``--budget`` seconds alone, then again (fresh cache) with
    the outcome stages' precompile started in a thread at its first step, as the pipeline does: the
    steps each reached and their logged samples/s after the first log.
@@ -31,8 +31,6 @@ import time
 from pathlib import Path
 
 import jax
-
-
 
 
 def _timed_stage(model_cfg, cfg, data, workdir, **kw) -> dict:

@@ -8,6 +8,8 @@ changes is JAX's compilation cache (test_pipeline's in-process `dggn reproduce`)
 compile times, not results.
 """
 
+import pytest
+
 # Seconds per file, serial, on the 2-core CPU (pytest --durations, 2026-12-17); heaviest first.
 HEAVY_FIRST = (
   "test_multi.py",     # ~380 s
@@ -25,8 +27,6 @@ def pytest_collection_modifyitems(config, items):
     return HEAVY_FIRST.index(name) if name in HEAVY_FIRST else len(HEAVY_FIRST)
   items.sort(key=rank)  # stable: within a file, and among the rest, collection order is kept
 
-
-import pytest  # noqa: E402
 
 
 @pytest.fixture

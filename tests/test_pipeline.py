@@ -377,9 +377,9 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
   assert len(compiles) == 2 and "evaluate" not in compiles, compiles  # made ahead only
   for stage in ("train_dggn", "train_baseline"):
     assert "error" not in rec[stage]["precompiled"] and rec[stage]["precompiled"]["programs"] == 3
-  # the shape network's step in its own thread (beside the labelling), the outcome networks' ahead
   # the threads that compiled a train step / the shape quality (persistent-cache misses)
   missed = {name: [t for n, t in cache_misses if n == name] for name in ("jit_step", "jit_run")}
+  # the shape network's step in its own thread (beside the labelling), the outcome networks' ahead
   assert sorted(missed["jit_step"]) == ["dggn-precompile", "dggn-precompile", "dggn-train_shape"], missed
   assert missed["jit_run"] == ["dggn-precompile"], missed  # evaluate's shape quality, ahead
 
