@@ -17,3 +17,9 @@ TRAIN_LIMIT=0 PROJECTOR_LIMIT=0 RENDER_LIMIT=0 bash benchmarks/gpu_warp.sh first
 BARE=1 LIMIT=565 LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh --set 'plan.backend="mujoco"'
 # Files: report.md and its figures, stages.json, results (evaluation.json, planning.json), the
 # resolved recipe (recipe.json) and the training logs (train/) from $OUT/vr101.tgz.
+# repeat_cut/: the same pair on another freshly started H100 machine 27 min later (host CPU
+# family 6 model 143, against model 207 above). Call 1 5.2 s; call 2 with the 563 s this
+# session's device time still allowed (so LIMIT 530), output filtered; the device tool ended it
+# in the plan stage. repeat_cut/stages.json is the live copy, call.log the output as above.
+#   BARE=1 LIMIT=530 REPORT_LIMIT=20 LABEL_BACKEND=warp bash benchmarks/gpu_vr101.sh \
+#     --set 'plan.backend="mujoco"' 2>&1 | grep -v "load on device" | tail -40
