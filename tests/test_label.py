@@ -15,6 +15,7 @@ from dggn_jax.data import shards as shards_mod
 from dggn_jax.data.schema import shard_name, validate
 from dggn_jax.data.shards import load_grasps, read_shard
 from dggn_jax.scene import ObjectPose
+from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.label import LabelJob, label_scenes, shard_seed
 from dggn_jax.sim.primitives import box_asset
 from dggn_jax.sim.settings import TrialSettings
@@ -296,3 +297,45 @@ def test_the_hand_of_a_label_directory_is_read_back_and_mixed_hands_are_refused(
       == GripperSpec(max_opening=float(np.float32(0.1)), palm_size=tuple(float(np.float32(x)) for x in (0.25, 0.06, 0.05)))
   with pytest.raises(ValueError, match="finger_force must be a positive finite number, got True"):
     GripperSpec(finger_force=True)
+
+
+def test_verified_seeds_are_recorded_and_succeed_unperturbed(labelled):
+  from dggn_jax.sim.model import build_trial_model
+  from dggn_jax.sim.reference import reference_trials
+  out, paths = labelled
+  assert JOB.verify_seeds  # the default
+  for path, (_, asset, pose) in zip(paths, SCENES):
+    arrays, meta = read_shard(path)
+    c = meta["counts"]
+    assert meta["job"]["verify_seeds"] is True
+    assert c["seed_candidates"] >= c["seeds_found"] + c["seeds_unverified"] and c["seeds_found"] >= 1
+    tm = build_trial_model(asset, pose, settings=SETTINGS)
+    assert reference_trials(tm, arrays["seeds"])["success"].all()
+
+
+def test_an_unverified_job_samples_as_before_and_old_shards_count_as_unverified(tmp_path):
+  from dggn_jax.data.shards import write_shard
+  from dggn_jax.sim.label import _same_config
+  from dggn_jax.sim.model import build_trial_model
+  from dggn_jax.sim.seeds import antipodal_seeds
+  old = dataclasses.replace(JOB, verify_seeds=False, backend="mujoco", processes=1)
+  path, = label_scenes(SCENES[:1], tmp_path, SETTINGS, seed=7, job=old, progress=False)
+  arrays, meta = read_shard(path)
+  assert "seed_candidates" not in meta["counts"] and "seeds_unverified" not in meta["counts"]
+  tm = build_trial_model(SCENES[0][1], SCENES[0][2], settings=SETTINGS)
+  # the antipodal sampler alone, on the shard's rng, as before the field existed
+  before = antipodal_seeds(tm, SCENES[0][1], JOB.num_seeds, np.random.default_rng(shard_seed(7, "a")))
+  np.testing.assert_array_equal(arrays["seeds"], before.astype(np.float32))
+  job = dict(meta["job"])
+  del job["verify_seeds"]  # a shard written before the field existed: its seeds were not verified
+  write_shard(path, arrays, dict(meta, job=job))
+  _, meta = read_shard(path)
+  assert _same_config(meta, SETTINGS, GripperSpec(), old, 7)
+  assert not _same_config(meta, SETTINGS, GripperSpec(), dataclasses.replace(old, verify_seeds=True), 7)
+  assert label_scenes(SCENES[:1], tmp_path, SETTINGS, seed=7, job=old, progress=False) == [path]  # resumed
+  with pytest.raises(ValueError, match="other settings"):
+    label_scenes(SCENES[:1], tmp_path, SETTINGS, seed=7, job=dataclasses.replace(old, verify_seeds=True), progress=False)
+  assert not _same_config(dict(meta, job={k: v for k, v in job.items() if k != "per_seed"}), SETTINGS,
+                          GripperSpec(), old, 7)  # only verify_seeds has a stand-in
+  with pytest.raises(ValueError, match="verify_seeds must be True or False"):
+    LabelJob(verify_seeds=1)

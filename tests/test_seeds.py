@@ -93,3 +93,44 @@ def test_balanced_selection_is_half_successes_and_drops_poor_seeds():
   for s in (0, 2):
     sel = idx[seed_index[idx] == s]
     assert len(sel) == 100 and success[sel].sum() == 50
+
+
+def _scene(category: str, seed: int):
+  """A generated object of ``category`` in its first scene, on the labelling settings' trial model."""
+  from dggn_jax.objects.generators import generate_object
+  from dggn_jax.scenes import sample_scene
+  from dggn_jax.sim.settings import LABEL_SETTINGS
+  asset = generate_object(category, seed, name=f"{category}_{seed}")
+  pose, _ = sample_scene(asset, np.random.default_rng(seed))
+  return asset, build_trial_model(asset, pose, settings=LABEL_SETTINGS)
+
+
+def test_verified_seeds_succeed_unperturbed_and_the_rejected_are_counted():
+  from dggn_jax.sim.reference import reference_trials
+  from dggn_jax.sim.seeds import verified_seeds
+  asset, tm = _scene("teapot", 0)  # most teapot candidates fail unperturbed (handles, knob, spout)
+  seeds, counts = verified_seeds(tm, asset, 2, np.random.default_rng(0))
+  assert len(seeds) >= 1
+  assert reference_trials(tm, seeds)["success"].all()  # each kept seed, run again, succeeds
+  assert counts["seeds_unverified"] > 0  # the test would not notice a missing check otherwise
+  assert counts["seed_candidates"] >= len(seeds) + counts["seeds_unverified"]
+  again, counts_again = verified_seeds(tm, asset, 2, np.random.default_rng(0), processes=2)
+  np.testing.assert_array_equal(seeds, again)  # one rng, one answer, whatever the process count
+  assert counts == counts_again
+
+
+def test_a_plate_gets_collision_free_rim_pinches_from_above():
+  from dggn_jax.sim.seeds import top_pinch_seeds
+  asset, tm = _scene("plate", 1)
+  seeds = top_pinch_seeds(tm, asset, 8, np.random.default_rng(0))
+  assert len(seeds) == 8
+  centre = np.asarray(tm.settled_pose.pos)
+  radius = float(np.max(np.linalg.norm(np.asarray(asset.visual_vertices)[:, :2], axis=1)))
+  for s in seeds:
+    assert not initial_collision(tm, s)
+    R = np.asarray(quat_to_mat(euler_to_quat(np.asarray(s[3:], np.float32))))
+    np.testing.assert_allclose(R[:, 2], [0, 0, -1], atol=1e-5)  # straight down
+    assert abs(R[2, 0]) < 1e-5  # a horizontal closing axis
+    # the pads straddle the rim: the grasp centre is within half an opening of the plate's edge
+    assert np.linalg.norm(s[:2] - centre[:2]) > radius - 0.5 * tm.gripper.max_opening
+    assert s[2] - 0.5 * tm.gripper.finger_length > -0.001  # and the fingertips above the table

@@ -29,7 +29,8 @@ from dggn_jax.scene import ObjectPose
 from dggn_jax.sim.gripper import GripperSpec
 from dggn_jax.sim.model import build_trial_model
 from dggn_jax.sim.reference import run_reference
-from dggn_jax.sim.seeds import POS_STD, ROT_STD, antipodal_seeds, balanced_selection, perturb
+from dggn_jax.sim.seeds import (POS_STD, ROT_STD, antipodal_seeds, balanced_selection, perturb,
+                                verified_seeds)
 from dggn_jax.sim.settings import BACKENDS, LABEL_SETTINGS, TrialSettings
 
 # JAX and MJX are imported where the MJX path uses them: the C MuJoCo labelling workers (spawned
@@ -68,6 +69,11 @@ class LabelJob:
   rot_std: float = ROT_STD  # radians
   backend: str = "mjx"
   processes: int = 0  # worker processes, 0 = all cores ("mujoco": trials; "mjx": seed sampling)
+  # True: seeds are sampled from the antipodal and top-pinch families and kept only if the
+  # unperturbed grasp succeeds in the C MuJoCo trial (``seeds.verified_seeds``), as a human
+  # demonstration does. False: the antipodal sampler alone, unverified (shards from before the
+  # field existed were made so, and compare equal to such a job).
+  verify_seeds: bool = True
 
   def __post_init__(self):
     for name, unit in (("pos_std", "metres"), ("rot_std", "radians")):
@@ -76,6 +82,9 @@ class LabelJob:
         raise ValueError(f"LabelJob.{name} (the perturbation std, in {unit}) must be finite and >= 0, got {v}")
     if int(self.processes) < 0:
       raise ValueError(f"LabelJob.processes must be >= 0 (0 = all cores), got {self.processes}")
+    if not isinstance(self.verify_seeds, (bool, np.bool_)):
+      raise ValueError(f"LabelJob.verify_seeds must be True or False, got {self.verify_seeds!r}")
+    object.__setattr__(self, "verify_seeds", bool(self.verify_seeds))  # one stored form (JSON)
     if self.backend not in BACKENDS:
       raise ValueError(f"LabelJob.backend must be one of {BACKENDS}, got {self.backend!r}")
     for name in ("num_seeds", "per_seed", "oversample", "oversample_round", "batch_size"):
@@ -175,6 +184,7 @@ class _Prepared:
   actions: np.ndarray  # (N, 6) float32
   seed_index: np.ndarray  # (N,) int32
   mjx_trial: object = None  # MjxTrial with host (NumPy) leaves, backend "mjx" only
+  seed_counts: dict = dataclasses.field(default_factory=dict)  # verify_seeds: candidates, unverified
 
 
 def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gripper: GripperSpec,
@@ -184,7 +194,11 @@ def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gr
   sseed = shard_seed(seed, scene_id)
   rng = np.random.default_rng(sseed)
   tm = build_trial_model(asset, pose, gripper, settings)
-  seeds = antipodal_seeds(tm, asset, job.num_seeds, rng)
+  counts = {}
+  if job.verify_seeds:  # serial C trials: _prepare may run in a pool worker, which cannot fork
+    seeds, counts = verified_seeds(tm, asset, job.num_seeds, rng, processes=1)
+  else:
+    seeds = antipodal_seeds(tm, asset, job.num_seeds, rng)
   if len(seeds):
     actions, seed_index = perturb(seeds, job.draws_per_seed, rng, pos_std=job.pos_std, rot_std=job.rot_std)
   else:
@@ -195,7 +209,7 @@ def _prepare(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob, gr
     from dggn_jax.sim.trial import make_mjx_trial
     mt = jax.tree.map(np.asarray, make_mjx_trial(tm))
   prep = _Prepared(str(scene_id), asset.metadata(), pose, tm.settled_pose, sseed, rng, seeds,
-                   actions.astype(np.float32), seed_index.astype(np.int32), mt)
+                   actions.astype(np.float32), seed_index.astype(np.int32), mt, counts)
   return prep, tm
 
 
@@ -228,7 +242,7 @@ def _finish(p: _Prepared, res: dict, settings: TrialSettings, gripper: GripperSp
                  "invalid": int((~arrays["valid"]).sum()),
                  "in_collision": int(arrays["in_collision"].sum()), "seeds_found": len(p.seeds),
                  "drawn": drawn,
-                 "seeds_wanted": job.num_seeds}}
+                 "seeds_wanted": job.num_seeds, **p.seed_counts}}
   return arrays, meta
 
 
@@ -315,7 +329,17 @@ def label_scene(scene: Scene, settings: TrialSettings, seed: int, job: LabelJob,
 def _same_config(meta: dict, settings: TrialSettings, gripper: GripperSpec, job: LabelJob,
                  seed: int) -> bool:
   return (_same_settings(meta.get("settings"), settings) and meta.get("gripper") == gripper.to_dict()
-          and meta.get("job") == job.to_dict() and meta.get("seed") == int(seed))
+          and _same_job(meta.get("job"), job) and meta.get("seed") == int(seed))
+
+
+def _same_job(stored, job: LabelJob) -> bool:
+  """A shard's job equals ``job``; one written before ``verify_seeds`` existed counts as
+  ``verify_seeds=False`` (its seeds were not verified), any other missing field does not match."""
+  if not isinstance(stored, dict):
+    return False
+  if "verify_seeds" not in stored:
+    stored = {**stored, "verify_seeds": False}
+  return stored == job.to_dict()
 
 
 def _same_settings(stored, settings: TrialSettings) -> bool:

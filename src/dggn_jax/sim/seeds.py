@@ -10,6 +10,11 @@ keeping approaches from above or the side (``approach[2] <= max_approach_up``) w
 does not collide with object or table (``reference.initial_collision`` on the trial model); one of
 the admissible ones is drawn at random.
 
+``top_pinch_seeds`` adds the grasp a person makes from above: the pads close across the material
+under a point seen from above (a plate's or cup's rim, a knob, a handle's bar). ``verified_seeds``
+(``LabelJob.verify_seeds``) draws candidates of both families and keeps those whose unperturbed
+grasp succeeds in the C MuJoCo trial, as a human demonstration does.
+
 ``perturb`` is the appendix: position ~ N(seed, pos_std) per axis, orientation ~ N(seed, rot_std)
 per Euler angle (intrinsic x-y-z, radians), ``per_seed`` draws per seed.
 """
@@ -24,7 +29,7 @@ import numpy as np
 from dggn_jax.objects.asset import ObjectAsset
 from dggn_jax.scene import ObjectPose
 from dggn_jax.sim.model import TrialModel
-from dggn_jax.sim.reference import initial_collision
+from dggn_jax.sim.reference import initial_collision, run_reference
 
 POS_STD = 0.05  # m (paper appendix)
 ROT_STD = math.radians(20.0)  # rad, per Euler angle (paper appendix)
@@ -176,6 +181,110 @@ def antipodal_seeds(tm: TrialModel, asset: ObjectAsset, num_seeds: int, rng: np.
         if len(seeds) == num_seeds:
           return np.stack(seeds)
   return np.stack(seeds) if seeds else np.zeros((0, 6))
+
+
+UP = np.array([0.0, 0.0, 1.0])
+AXIS_KINDS = ("radial", "tangential", "random")  # closing axis of a top pinch, drawn uniformly
+
+
+def _pinch_axes(points: np.ndarray, centre: np.ndarray, rng: np.random.Generator,
+                max_tilt: float) -> np.ndarray:
+  """Unit closing axes (n, 3) at an azimuth radial or tangential about the vertical line through
+  ``centre`` (rims, knobs, handle bars) or random, tilted out of the horizontal by up to
+  ``max_tilt`` (rad; a tilted axis clamps a sloped rim across its wall)."""
+  n = len(points)
+  radial = np.arctan2(points[:, 1] - centre[1], points[:, 0] - centre[0])
+  kind = rng.integers(len(AXIS_KINDS), size=n)
+  azimuth = np.where(kind == 0, radial, np.where(kind == 1, radial + 0.5 * math.pi,
+                                                  rng.uniform(-math.pi, math.pi, n)))
+  tilt = rng.uniform(-max_tilt, max_tilt, n)
+  return np.stack([np.cos(tilt) * np.cos(azimuth), np.cos(tilt) * np.sin(azimuth), np.sin(tilt)], 1)
+
+
+def top_pinches(verts: np.ndarray, faces: np.ndarray, centre: np.ndarray, n: int,
+                rng: np.random.Generator, *, max_width: float, min_width: float = 0.003,
+                max_depth: float = 0.02, max_tip_offset: float = 0.022,
+                max_tilt: float = 0.0):
+  """Top-down pinch candidates from ``n`` surface samples: grasp centres (k, 3), closing axes (k, 3).
+
+  A sample seen from above (no surface over it) is the top of a rim, knob, lid or handle bar; the
+  pinch closes an axis (``_pinch_axes``: horizontal unless ``max_tilt``) at a random depth in
+  (0, ``max_depth``] below it, where the chord of material along that axis fits the opening. The
+  grasp centre sits on the chord's midpoint raised by up to ``max_tip_offset`` (the contacts
+  nearer the fingertips, so a low rim is reached without the tips in the table). Which pinches
+  hold is the simulator's call.
+  """
+  p, _, _ = sample_surface(verts, faces, n, rng)
+  depth = rng.uniform(0.0, max_depth, len(p)) + 1e-4
+  lift = rng.uniform(0.0, max_tip_offset, len(p))
+  t_up, _ = first_hits(p + 1e-6 * UP, np.tile(UP, (len(p), 1)), verts, faces)
+  t_down, _ = first_hits(p - 1e-6 * UP, np.tile(-UP, (len(p), 1)), verts, faces)
+  keep = np.isinf(t_up) & (t_down > depth)  # seen from above, with material at the pinch depth
+  p, depth, lift = p[keep], depth[keep], lift[keep]
+  axis = _pinch_axes(p, centre, rng, max_tilt)
+  c = p - depth[:, None] * UP
+  t_pos, _ = first_hits(c, axis, verts, faces)
+  t_neg, _ = first_hits(c, -axis, verts, faces)
+  width = t_pos + t_neg
+  ok = np.isfinite(width) & (width >= min_width) & (width <= max_width)
+  mid = c[ok] + 0.5 * (t_pos[ok] - t_neg[ok])[:, None] * axis[ok] + lift[ok, None] * UP
+  return mid, axis[ok]
+
+
+def top_pinch_seeds(tm: TrialModel, asset: ObjectAsset, num: int, rng: np.random.Generator, *,
+                    samples_per_round: int = 512, max_rounds: int = 4,
+                    width_margin: float = 0.01) -> np.ndarray:
+  """Up to ``num`` collision-free top-down pinches (k, 6): the grasp a person makes on a plate's
+  rim, a cup's wall, a lid's knob or a handle's bar, approaching straight down (``top_pinches``)."""
+  verts, faces = world_mesh(asset, tm.settled_pose)
+  centre = np.asarray(tm.settled_pose.pos, np.float64)
+  check = mujoco.MjData(tm.check_model)
+  out: list[np.ndarray] = []
+  for _ in range(max_rounds):
+    mid, axis = top_pinches(verts, faces, centre, samples_per_round, rng,
+                            max_width=tm.gripper.max_opening - width_margin)
+    for i in rng.permutation(len(mid)):
+      action = np.concatenate([mid[i], mat_to_euler(grasp_rotation(axis[i], 0.0))])
+      if not initial_collision(tm, action, check):
+        out.append(action)
+        if len(out) == num:
+          return np.stack(out)
+  return np.stack(out) if out else np.zeros((0, 6))
+
+
+def verified_seeds(tm: TrialModel, asset: ObjectAsset, num_seeds: int, rng: np.random.Generator, *,
+                   candidates_per_seed: int = 3, max_rounds: int = 4, top_share: float = 0.5,
+                   processes: int | None = 1) -> tuple[np.ndarray, dict]:
+  """Up to ``num_seeds`` seeds (k, 6) that succeed unperturbed in the C MuJoCo trial on ``tm``, as
+  a human demonstration would, and counts {"seed_candidates", "seeds_unverified"}.
+
+  Each round draws ``candidates_per_seed`` collision-free candidates per seed still missing, a
+  ``top_share`` of them top-down pinches (``top_pinch_seeds``) and the rest antipodal grasps
+  (``antipodal_seeds``), shuffled, and runs them in one ``run_reference`` call; successes are
+  kept in that order. At most ``max_rounds`` rounds: an object that none of the candidates takes
+  gets fewer seeds (possibly 0). All randomness comes from ``rng``, the labels do not depend on
+  ``processes``.
+  """
+  if num_seeds < 1:
+    raise ValueError(f"num_seeds must be >= 1, got {num_seeds}")
+  seeds: list[np.ndarray] = []
+  tried = failed = 0
+  for _ in range(max_rounds):
+    want = candidates_per_seed * (num_seeds - len(seeds))
+    n_top = int(round(top_share * want))
+    top = top_pinch_seeds(tm, asset, n_top, rng) if n_top else np.zeros((0, 6))
+    side = antipodal_seeds(tm, asset, want - n_top, rng) if want > n_top else np.zeros((0, 6))
+    cand = np.concatenate([top.reshape(-1, 6), side.reshape(-1, 6)])
+    if not len(cand):
+      break
+    cand = cand[rng.permutation(len(cand))]
+    ok = np.asarray(run_reference(tm, cand, processes=processes)["success"], bool)
+    tried, failed = tried + len(cand), failed + int((~ok).sum())
+    seeds.extend(cand[ok][:num_seeds - len(seeds)])
+    if len(seeds) == num_seeds:
+      break
+  counts = {"seed_candidates": tried, "seeds_unverified": failed}
+  return (np.stack(seeds) if seeds else np.zeros((0, 6))), counts
 
 
 def perturb(seeds: np.ndarray, per_seed: int, rng: np.random.Generator, *, pos_std: float = POS_STD,
