@@ -21,10 +21,10 @@ TINY = {
     "name": "tiny",
     "objects": {"set": "quickstart"},
     "render": {"scenes_per_object": 1, "image_size": 32},
-    "label": {"job": {"num_seeds": 1, "per_seed": 8, "pos_std": 0.01, "rot_std": 0.0873,
-                      "backend": "mujoco", "processes": 2}},
-    "eval_label": {"seed": 1, "job": {"num_seeds": 1, "per_seed": 4, "oversample": 10, "pos_std": 0.01,
-                                      "rot_std": 0.0873, "backend": "mujoco", "processes": 2}},
+    "perturbation": {"pos_std": 0.01, "rot_std": 0.0873},
+    "label": {"job": {"num_seeds": 1, "per_seed": 8, "backend": "mujoco", "processes": 2}},
+    "eval_label": {"seed": 1, "job": {"num_seeds": 1, "per_seed": 4, "oversample": 10, "backend": "mujoco",
+                                      "processes": 2}},
     "model": {"image_size": 32, "identity_dim": 32, "shape_widths": [8, 16, 16], "decoder_widths": [8, 8, 4],
               "state_widths": [8, 16, 16], "state_dim": 32, "local_widths": [8, 16], "local_dim": 16,
               "hidden_dim": 32, "num_samples": 16},
@@ -49,11 +49,41 @@ def test_builtin_recipes_load_and_match_the_model():
 def test_paper_recipe_is_the_paper_scale():
   r = load_recipe("data_gen/vr_grasping_101.toml")
   assert r.objects.set == "vr101" and r.model.image_size == 128
-  job = r.label_job()
-  assert job.per_seed == 100 and job.pos_std == pytest.approx(0.05) and np.degrees(job.rot_std) == pytest.approx(20)
+  job, held_out = r.label_job(), r.label_job("eval_label")
+  assert held_out.per_seed == 100  # the paper's balanced sets: 100 grasps per seed, half successes
+  for j in (job, held_out):  # one law, the appendix's, for training, validation and test
+    assert j.pos_std == pytest.approx(0.05) and np.degrees(j.rot_std) == pytest.approx(20)
+  n_train = 70 * r.render.scenes_per_object * job.num_seeds * job.per_seed
+  assert n_train >= 10 * 150_000  # at least 10x the paper's training grasps
+  assert r.seeds >= 3
   assert r.shape.steps * r.shape.batch_size == 1_600_000  # the paper's 400K x 4
   assert r.outcome.steps * r.outcome.batch_size == 800_000  # 200K x 4
   assert (r.plan.repeats, r.plan.max_steps, r.plan.num_directions) == (8, 20, 10)
+
+
+def test_one_perturbation_law_unless_mixed_on_purpose():
+  laws = {"perturbation": {"pos_std": 0.02, "rot_std": 0.17}}
+  r = recipe_from_dict({**laws, "eval_label": {"job": {"pos_std": 0.02}}})  # the same law, said twice: fine
+  assert r.perturbation_laws() == {"train": [0.02, 0.17], "validation": [0.02, 0.17], "test": [0.02, 0.17]}
+  with pytest.raises(ValueError, match=r"\[eval_label\] job sets pos_std = 0.05 but \[perturbation\] pos_std is 0.02"):
+    recipe_from_dict({**laws, "eval_label": {"job": {"pos_std": 0.05}}})
+  r = recipe_from_dict({"perturbation": {"pos_std": 0.02, "rot_std": 0.17, "mixed": True},
+                        "label": {"job": {"pos_std": 0.05, "rot_std": 0.35}}})
+  assert r.perturbation_laws()["train"] == [0.05, 0.35] and r.perturbation_laws()["test"] == [0.02, 0.17]
+  with pytest.raises(ValueError, match=r"\[perturbation\] pos_std must be a finite number"):
+    recipe_from_dict({"perturbation": {"pos_std": float("nan")}})
+
+
+def test_seeds_are_a_recipe_key_and_an_override():
+  assert recipe_from_dict({}).seeds == 1
+  raw: dict = {}
+  apply_override(raw, "seeds=3")
+  r = recipe_from_dict(raw)
+  assert r.seeds == 3 and r.training("dggn", "outcome", 2).seed == r.outcome.seed + 2
+  assert r.training("oracle", "outcome").true_geometry and not r.training("dggn", "outcome").true_geometry
+  for bad in (0, -1, 2.5, True, "3"):
+    with pytest.raises(ValueError, match="seeds .* must be an integer >= 1"):
+      recipe_from_dict({"seeds": bad})
 
 
 @pytest.mark.parametrize("raw, match", [
@@ -231,7 +261,24 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   for load in (standard.stage_data, standard.test_data):
     with pytest.raises(ValueError, match="max_opening 0.09 \\(labels\\) vs 0.08 \\(recipe\\)"):
       load()
+  # The validation set is built exactly like the test set: the val scenes' balanced sets, labelled by
+  # the same job into labels_eval, half successes per seed; training grasps come from the train scenes only.
+  from dggn_jax.scenes import load_scenes as _scenes
+  split_of = {sc.scene_id: sc.split for sc in _scenes(work / "scenes.json")}
+  eval_metas = [read_shard(p)[1] for p in (work / "labels_eval").glob("shard_*.npz")]
+  metas = {split_of[m["scene_id"]]: m for m in eval_metas}
+  assert set(metas) == {"val", "test"} and metas["val"]["job"] == metas["test"]["job"]
+  assert metas["val"]["job"]["balanced"] and metas["val"]["seed"] == metas["test"]["seed"]
+  assert {split_of[read_shard(p)[1]["scene_id"]] for p in (work / "labels").glob("shard_*.npz")} == {"train"}
+  data = pipeline.Pipeline(load_recipe(recipe), work, progress=False).stage_data()
+  val_scene = set(np.asarray(data.val_grasps.scene).tolist())
+  assert val_scene <= set(data.val_scenes.tolist()) and not val_scene & set(data.train_scenes.tolist())
+  assert float(np.mean(np.asarray(data.val_grasps.label))) == 0.5  # balanced, as the test sets
+  n_val = sum(int(m["counts"]["grasps"]) for m in eval_metas if split_of[m["scene_id"]] == "val")
+  assert len(data.val_grasps.label) == n_val > 0
   ev = json.loads((work / "results" / "evaluation.json").read_text())
+  assert set(ev["outcome"]) == {"dggn", "baseline", "oracle"} and ev["seeds"] == 1
+  assert json.loads((work / "report" / "headline.json").read_text())["perturbation"]["test"] == [0.01, 0.0873]
   for model in ("dggn", "baseline"):
     for el in ("15.0", "30.0"):
       row = ev["outcome"][model][el]
@@ -316,9 +363,9 @@ def _toml(d: dict) -> str:
     if isinstance(v, dict):
       return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
     return repr(v)
-  lines = [f"name = {val(d['name'])}"]
+  lines = [f"{k} = {val(d[k])}" for k in ("name", "seeds") if k in d]
   for section, body in d.items():
-    if section == "name":
+    if section in ("name", "seeds"):
       continue
     lines.append(f"[{section}]")
     lines += [f"{k} = {val(v)}" for k, v in body.items()]
@@ -339,7 +386,7 @@ def test_with_overlap_the_networks_and_later_programs_are_made_ahead(tmp_path, m
   jax.clear_caches()  # programs an earlier test of this process compiled would hide what is measured
   evaluate._JITTED.clear()
   recipe = tmp_path / "tiny.toml"
-  recipe.write_text(_toml(TINY))
+  recipe.write_text(_toml({**TINY, "evaluate": {**TINY["evaluate"], "oracle": False}}))  # (its own test)
   work = tmp_path / "w"
   stages = ["objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
             "evaluate"]
@@ -396,7 +443,7 @@ def test_report_says_why_a_category_is_not_in_the_tables():
   lines = absent_categories_markdown(metas, {"cup": 300, "plate": 0, "teapot": 0})
   text = " ".join(lines)
   assert "cup" not in text  # it has balanced grasps: in the tables
-  assert "**plate**: the antipodal sampler found no seed grasp on its 2 test scenes" in text
+  assert "**plate**: the seed sampler found no verified seed grasp on its 2 test scenes" in text
   assert ("**teapot**: none of its 3 seed grasps on 2 test scenes got a balanced set of 50 successes and "
           "50 failures (1,600 perturbed grasps simulated)") in text
   assert text.index("plate") < text.index("teapot")  # the paper's category order

@@ -142,7 +142,8 @@ def test_report_columns_are_the_categories_generated_first_then_a_users_own():
   base = {**row, "drill": 25.0}
   md = report.planning_markdown({"cem": {"dggn": row, "baseline": base,
                                          "relative_improvement": plan_eval.relative_improvement(row, base)}})
-  assert "| method / category | cup | drill | all | searches |" in md
+  assert "| method / category | cup | drill | all | searches x seeds | 95 % interval (all) |" in md
+  assert "| rel. improvement (%) | (n < 100) | (n < 100) | (n < 100) |" in md  # 10 searches: not printed
   assert set(plan_eval.relative_improvement(row, base)) == {"cup", "drill", "all"}
 
 

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dggn_jax import geometry, projector
+from dggn_jax.stats import roc_auc
 from dggn_jax.models import ModelConfig, preprocess_rgbd
 from dggn_jax.models.networks import apply
 from dggn_jax.objects.asset import category_order
@@ -45,34 +46,41 @@ def _predict_fn(graphdef):
       graphdef, p, "predict", rgbd, view, action, proj))
 
 
-def grouped_logits_fn(graphdef):
+def grouped_logits_fn(graphdef, with_occupancy: bool = False):
   """The jitted ``DGGN.predict_grouped`` of a model: (params, rgbd (M, H, W, 4), view (M, 4, 4),
-  actions (M, K, 6), projection (M, 4, 4)) -> logits (M, K); one per model, shared by evaluation
-  and planning."""
+  actions (M, K, 6), projection (M, 4, 4)[, occupancy (M, R, R, R)]) -> logits (M, K); one per
+  model, shared by evaluation and planning. ``with_occupancy``: the variant that takes the grid
+  (the oracle's true voxels) instead of predicting it."""
   def make():
+    if with_occupancy:
+      def grouped_scores_given_grid(p, rgbd, view, actions, proj, occ):
+        return apply(graphdef, p, "predict_grouped", rgbd, view, actions, proj, occupancy=occ)
+      return grouped_scores_given_grid
+
     def grouped_scores(p, rgbd, view, actions, proj):  # the name JAX's compile events carry
       return apply(graphdef, p, "predict_grouped", rgbd, view, actions, proj)
     return grouped_scores
 
-  return _cached_jit("grouped", graphdef, make)
+  return _cached_jit("grouped", graphdef, make, with_occupancy)
 
 
 def grouped_logits(graphdef, params, observe, actions: np.ndarray, batch: int = 256) -> np.ndarray:
   """Logits (M, K) of K actions for each of M observations, ``batch`` actions per network call.
 
-  observe(rows (m,)) -> (rgbd (m, H, W, 4), view (m, 4, 4), projection (m, 4, 4)) of those rows;
-  actions: (M, K, 6). Calls of max(1, batch // K) observations, the last one padded (one compiled
+  observe(rows (m,)) -> (rgbd (m, H, W, 4), view (m, 4, 4), projection (m, 4, 4)[, occupancy
+  (m, R, R, R)]) of those rows; actions: (M, K, 6). Calls of max(1, batch // K) observations, the last one padded (one compiled
   shape), bound the memory: one call on all of a planning step's candidates (868 searches x 64 CEM
   candidates, each with its own pre-grasp image) asked XLA for 44 GB on the H200 (2026-12-21).
   """
   m_total, k = actions.shape[:2]
   m = call_rows(m_total, k, batch)
-  fn = grouped_logits_fn(graphdef)
   out = np.zeros((m_total, k), np.float32)
   for idx in _batches(m_total, m):
     rows = np.concatenate([idx, np.repeat(idx[:1], m - len(idx))])
-    rgbd, view, proj = observe(rows)
-    out[idx] = np.asarray(fn(params, rgbd, view, jnp.asarray(actions[rows]), proj))[:len(idx)]
+    obs = observe(rows)
+    rgbd, view, proj, extra = obs[0], obs[1], obs[2], tuple(obs[3:])
+    fn = grouped_logits_fn(graphdef, with_occupancy=bool(extra))
+    out[idx] = np.asarray(fn(params, rgbd, view, jnp.asarray(actions[rows]), proj, *extra))[:len(idx)]
   return out
 
 
@@ -128,10 +136,11 @@ def outcome_logits(graphdef, params, views: SceneViews, grasps: Grasps, view_ind
 
 
 def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
-                batch: int = 256) -> np.ndarray:
+                batch: int = 256, occupancy: np.ndarray | None = None) -> np.ndarray:
   """Logits (G,) of every grasp seen from view ``view`` of its scene; the same numbers as
   ``outcome_logits`` with a constant view, but the shape network runs once per scene rather than
-  once per grasp (``DGGN.predict_grouped``): scenes x their grasps, ``batch`` grasps per call."""
+  once per grasp (``DGGN.predict_grouped``): scenes x their grasps, ``batch`` grasps per call.
+  ``occupancy`` (S, R, R, R): each scene's grid to use instead of the predicted one (the oracle)."""
   scene = np.asarray(grasps.scene)
   n = len(scene)
   if n == 0:
@@ -147,7 +156,9 @@ def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
   def observe(rows):
     s = used[rows]
     rgbd = preprocess_rgbd(views.rgb[s, view], views.depth[s, view], views.near, views.far)
-    return rgbd, views.view[s, view], views.projection[s, view]
+    if occupancy is None:
+      return rgbd, views.view[s, view], views.projection[s, view]
+    return rgbd, views.view[s, view], views.projection[s, view], jnp.asarray(occupancy[s], jnp.float32)
 
   out = grouped_logits(graphdef, params, observe, actions, batch)
   return out[inverse, slot]
@@ -155,11 +166,14 @@ def view_logits(graphdef, params, views: SceneViews, grasps: Grasps, view: int,
 
 def outcome_table(graphdef, params, views: SceneViews, grasps: Grasps, scene_categories,
                   view_angles: np.ndarray, elevations=(15.0, 30.0, 45.0, 60.0), batch: int = 256,
-                  azimuths: int | None = None) -> dict:
+                  azimuths: int | None = None, occupancy: np.ndarray | None = None,
+                  auc: dict | None = None) -> dict:
   """{elevation: {category: accuracy %, ..., "all": %}} over all azimuths at each elevation.
 
   scene_categories: (S,) category of each scene; view_angles: (V, 2) azimuth, elevation degrees.
   azimuths: classify from this many of each elevation's views, spread evenly (default all).
+  occupancy: (S, R, R, R) grids to use instead of the predicted ones (the oracle's true voxels).
+  auc: if given, receives {elevation: ROC AUC over every (grasp, view) pair of that elevation}.
   """
   cats = np.asarray(scene_categories)[np.asarray(grasps.scene)]
   labels = np.asarray(grasps.label) > 0.5
@@ -173,10 +187,14 @@ def outcome_table(graphdef, params, views: SceneViews, grasps: Grasps, scene_cat
         raise ValueError(f"azimuths must be >= 1, got {azimuths}")
       view_ids = view_ids[np.linspace(0, len(view_ids), min(azimuths, len(view_ids)), endpoint=False).astype(int)]
     correct = np.zeros(len(labels))
+    scores = []
     for v in view_ids:
-      logits = view_logits(graphdef, params, views, grasps, int(v), batch)
+      logits = view_logits(graphdef, params, views, grasps, int(v), batch, occupancy)
       correct += (logits > 0) == labels
+      scores.append(logits)
     table[float(el)] = category_percent(correct / len(view_ids), cats)
+    if auc is not None:
+      auc[float(el)] = roc_auc(np.concatenate(scores), np.tile(labels, len(view_ids)))
   return table
 
 
@@ -222,11 +240,12 @@ def precompile_shape_quality(graphdef, params, model_cfg: ModelConfig, views: Sc
 
 
 def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, voxels: np.ndarray,
-                  view_ids, batch: int = 16) -> dict:
+                  view_ids, batch: int = 16, categories=None) -> dict:
   """Single-view shape quality: voxel IoU vs ground truth, and the projection's depth/mask error.
 
   voxels: (S, R, R, R) ground truth; view_ids: the views to reconstruct from (each scene, each view).
-  Returns the mean voxel IoU and mean foreground depth L1 (m) over scenes x views.
+  Returns the mean voxel IoU and mean foreground depth L1 (m) over scenes x views, and with
+  ``categories`` (S,) the mean IoU of each category's scenes under "by_category".
   """
   run = _shape_fn(graphdef, model_cfg, views.near, views.far)
   ious, l1s = [], []
@@ -240,8 +259,14 @@ def shape_quality(graphdef, params, model_cfg: ModelConfig, views: SceneViews, v
                     jnp.asarray(voxels)[s])
       ious.append(np.asarray(iou)[:len(idx)])
       l1s.append(np.asarray(l1)[:len(idx)])
-  return {"voxel_iou": float(np.mean(np.concatenate(ious))),
-          "depth_l1_m": float(np.mean(np.concatenate(l1s))), "views": [int(v) for v in view_ids]}
+  iou = np.concatenate(ious)
+  out = {"voxel_iou": float(np.mean(iou)), "depth_l1_m": float(np.mean(np.concatenate(l1s))),
+         "views": [int(v) for v in view_ids]}
+  if categories is not None:
+    per_scene = np.tile(np.asarray(categories), len(view_ids))  # rows: view-major, scenes in order
+    out["by_category"] = {"voxel_iou": {c: float(iou[per_scene == c].mean())
+                                        for c in category_order(set(per_scene.tolist()))}}
+  return out
 
 
 def markdown_table(rows: dict[str, dict], title: str, floor: float | None = 50.0) -> str:

@@ -5,9 +5,10 @@
     W/renders/<scene>.npz         32 views of RGBD + silhouette per scene, and its voxel grid
     W/labels/shard_<scene>.npz    simulated grasps of a train or val scene
     W/labels_eval/...             the test scenes' balanced evaluation sets, in shards of the same form
-    W/train/<model>-<stage>/      one training run: checkpoints/ (with their config.json), metrics.jsonl
+    W/train/<model>-<stage>/      one training run: checkpoints/ (with their config.json), metrics.jsonl;
+                                  training seed K > 0 of an outcome network: <model>-<stage>-seedK/
     W/results/                    evaluation.json, planning.json, planning_trajectories.npz
-    W/report/                     report.md and its figures
+    W/report/                     report.md, its figures and headline.json
     W/xla_cache/                  the compile cache
     W/recipe.json                 the recipe the folder was made with
     W/stages.json                 each pipeline stage's wall time
@@ -68,13 +69,14 @@ def shard_file(workdir, scene_id: str, balanced: bool = False) -> Path:
   return labels_dir(workdir, balanced) / shard_name(scene_id)
 
 
-def run_entry(model: str, stage: str) -> str:
-  """A training run's folder relative to the workdir: ``train/<model>-<stage>``."""
-  return f"{TRAIN}/{model}-{stage}"
+def run_entry(model: str, stage: str, seed: int = 0) -> str:
+  """A training run's folder relative to the workdir: ``train/<model>-<stage>``, and for training
+  seed ``seed`` > 0 ``train/<model>-<stage>-seed<seed>`` (seed 0 keeps the single-seed name)."""
+  return f"{TRAIN}/{model}-{stage}" + (f"-seed{seed}" if seed else "")
 
 
-def run_dir(workdir, model: str, stage: str) -> Path:
-  return Path(workdir) / run_entry(model, stage)
+def run_dir(workdir, model: str, stage: str, seed: int = 0) -> Path:
+  return Path(workdir) / run_entry(model, stage, seed)
 
 
 def checkpoints_dir(run) -> Path:
@@ -109,6 +111,11 @@ def report_dir(workdir) -> Path:
 
 def report_file(workdir) -> Path:
   return report_dir(workdir) / "report.md"
+
+
+def headline_file(workdir) -> Path:
+  """The run's headline figures, machine-readable (``dggn_jax.headline``)."""
+  return report_dir(workdir) / "headline.json"
 
 
 def cache_dir(workdir) -> Path:

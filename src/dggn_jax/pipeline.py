@@ -5,11 +5,14 @@ Stages, in order (each also runs alone: ``dggn reproduce --stages NAME``):
 ==============  ==============================================================================
 objects         the object set (a standard set generated into ``W/objects``, or ``[objects] path``)
 render          ``W/scenes.json`` + ``W/renders/<scene>.npz`` (32 views RGBD, GT voxels)
-label           ``W/labels/``: perturbed, simulated grasps of the train and val scenes
-eval_label      ``W/labels_eval/``: the test scenes' balanced evaluation sets
+label           ``W/labels/``: perturbed, simulated grasps of the train scenes
+eval_label      ``W/labels_eval/``: the val and test scenes' balanced sets (validation and test)
 train_shape     ``W/train/dggn-shape``: stage 1, the shape network
-train_dggn      ``W/train/dggn-outcome``: stage 2, DGGN's outcome network (shape network fixed)
-train_baseline  ``W/train/baseline-outcome``: the baseline CNN
+train_dggn      ``W/train/dggn-outcome[-seedK]``: stage 2, DGGN's outcome network (shape network
+                fixed), one run per training seed
+train_baseline  ``W/train/baseline-outcome[-seedK]``: the baseline CNN, per seed
+train_oracle    ``W/train/oracle-outcome[-seedK]``: DGGN's outcome network on the true voxels, per
+                seed (``[evaluate] oracle``)
 evaluate        ``W/results/evaluation.json``: Tables I-II (accuracy by category x elevation), IoU
 plan            ``W/results/planning.json``: Table III (planning success in simulation)
 report          ``W/report/report.md`` and its figures
@@ -38,9 +41,10 @@ from dggn_jax.io import atomic_write_json, read_json
 from dggn_jax.recipe import Recipe
 
 STAGES = ("objects", "render", "label", "eval_label", "train_shape", "train_dggn", "train_baseline",
-          "evaluate", "plan", "report")
+          "train_oracle", "evaluate", "plan", "report")
 TRAIN_RUNS = {"train_shape": ("dggn", "shape"), "train_dggn": ("dggn", "outcome"),
-              "train_baseline": ("baseline", "outcome")}
+              "train_baseline": ("baseline", "outcome"), "train_oracle": ("oracle", "outcome")}
+OUTCOME_STAGES = ("train_dggn", "train_baseline", "train_oracle")
 # What Pipeline._record adds to a stage's own info in stages.json: its times and where it finished.
 RECORD_KEYS = ("seconds", "finished", "calls", "seconds_all_calls", "host", "packages")
 # The stages the shape network's training does not depend on: with ``overlap`` it trains on the
@@ -126,7 +130,7 @@ class Pipeline:
       self._check_foreign_entries()
     else:
       old = read_json(path)
-      for k in ("objects", "render", "label", "eval_label", "gripper"):
+      for k in ("perturbation", "objects", "render", "label", "eval_label", "gripper"):
         # a field newer than the stored recipe counts as equal while it holds its default
         default = json.loads(json.dumps(dataclasses.asdict(type(getattr(self.recipe, k))())))
         if {**default, **(old.get(k) or {})} != mine[k]:
@@ -200,7 +204,7 @@ class Pipeline:
           self._start_warp_kernels()
         if stage in times:  # train_shape, done beside the labelling
           continue
-        if self.ahead and stage in ("train_dggn", "train_baseline", "evaluate", "plan"):
+        if self.ahead and stage in OUTCOME_STAGES + ("evaluate", "plan"):
           self._start_precompile(order)  # unless train_shape's first step has started it (once)
         if beside is None and self.overlap and stage in BESIDE_SHAPE and "train_shape" in order:
           beside = self._beside("train_shape", order.index("train_shape"), len(order), labels)
@@ -331,16 +335,29 @@ class Pipeline:
                          section.seed, job=self.recipe.label_job(which), gripper=self.recipe.gripper,
                          progress=self.progress, stats=stats)
     from dggn_jax.data.shards import read_meta  # label_scenes wrote or validated each shard
-    counts = [read_meta(p)["counts"] for p in paths]
+    metas = [read_meta(p) for p in paths]
+    counts = [m["counts"] for m in metas]
     n = sum(c["grasps"] for c in counts)
-    return {"shards": len(paths), "grasps": n, "success_rate": sum(c["successes"] for c in counts) / max(n, 1),
+    by_cat: dict = {}
+    for m in metas:
+      row = by_cat.setdefault(m["object"]["category"], {"scenes": 0, "grasps": 0, "successes": 0, "seeds": 0})
+      row["scenes"] += 1
+      row["grasps"] += m["counts"]["grasps"]
+      row["successes"] += m["counts"]["successes"]
+      row["seeds"] += m["counts"]["seeds_found"]
+    return {"shards": len(paths), "grasps": n, "successes": sum(c["successes"] for c in counts),
+            "success_rate": sum(c["successes"] for c in counts) / max(n, 1),
             "in_collision_rate": sum(c["in_collision"] for c in counts) / max(n, 1),
             "seeds_found": sum(c["seeds_found"] for c in counts),
+            "seeds_unverified": sum(c.get("seeds_unverified", 0) for c in counts),
+            "drawn": sum(c["drawn"] for c in counts),
+            "law": [self.recipe.label_job(which).pos_std, self.recipe.label_job(which).rot_std],
+            "by_category": by_cat,
             "seconds_this_run": round(time.perf_counter() - t0, 2),
             **({"mjx": _mjx_summary(stats)} if stats.get("groups") else {})}
 
   def stage_label(self) -> dict:
-    out = self._label("label", ["train", "val"], balanced=False)
+    out = self._label("label", ["train"], balanced=False)
     if self._warp_kernels is not None:
       out["warp_kernels_ahead"] = dict(self._warp_kernels)
     return out
@@ -385,31 +402,44 @@ class Pipeline:
     threading.Thread(target=work, name="dggn-warp-kernels", daemon=True).start()
 
   def stage_eval_label(self) -> dict:
-    return self._label("eval_label", ["test"], balanced=True)
+    """The balanced sets of the val scenes (the validation set) and the test scenes, labelled
+    with one job: model selection sees sets built exactly like the test's."""
+    return self._label("eval_label", ["val", "test"], balanced=True)
 
   # ------------------------------------------------------------------------------------------------
   def model_config(self, model: str):
-    return dataclasses.replace(self.recipe.model, use_geometry=model == "dggn")
+    """The network of ``model``: the baseline has no geometry; DGGN and the oracle (DGGN's network
+    fed the true voxels) share one config."""
+    return dataclasses.replace(self.recipe.model, use_geometry=model != "baseline")
 
-  def run_dir(self, model: str, stage: str) -> Path:
-    return layout.run_dir(self.workdir, model, stage)
+  def run_dir(self, model: str, stage: str, seed: int = 0) -> Path:
+    return layout.run_dir(self.workdir, model, stage, seed)
 
-  def params(self, model: str, stage: str):
+  def seeds(self, stage: str) -> range:
+    """The training seeds of a stage: the recipe's ``seeds`` for outcome networks, one shape network."""
+    return range(self.recipe.seeds if stage == "outcome" else 1)
+
+  def runs(self) -> list[tuple[str, str, int]]:
+    """Every (model, stage, seed) training run of the recipe."""
+    models = [("dggn", "shape")] + [(m, "outcome") for m in self.recipe.outcome_models()]
+    return [(m, st, k) for m, st in models for k in self.seeds(st)]
+
+  def params(self, model: str, stage: str, seed: int = 0):
     """The trained parameters of a run, restored once per pipeline run (evaluation, planning and
     the report's figures all ask; a restore costs seconds) and again after that stage trains."""
     from dggn_jax.train.checkpoint import has_config
     from dggn_jax.train.cli import load_params
-    d = self.run_dir(model, stage)
+    d = self.run_dir(model, stage, seed)
     if not has_config(layout.checkpoints_dir(d)):
       raise FileNotFoundError(f"no trained {model} {stage} network in {d}; run the train_ stages first")
     with self._lock:
-      if (model, stage) not in self._params:
-        self._params[model, stage] = load_params(d, self.model_config(model))
-      return self._params[model, stage]
+      if (model, stage, seed) not in self._params:
+        self._params[model, stage, seed] = load_params(d, self.model_config(model))
+      return self._params[model, stage, seed]
 
-  def checkpoint_step(self, model: str, stage: str) -> int | None:
+  def checkpoint_step(self, model: str, stage: str, seed: int = 0) -> int | None:
     from dggn_jax.train.checkpoint import Checkpointer, has_config, load_config
-    d = layout.checkpoints_dir(self.run_dir(model, stage))
+    d = layout.checkpoints_dir(self.run_dir(model, stage, seed))
     if not has_config(d):
       return None
     ckpt = Checkpointer(d, load_config(d))
@@ -417,11 +447,11 @@ class Pipeline:
     ckpt.close()
     return step
 
-  def selected_step(self, model: str, stage: str) -> int | None:
+  def selected_step(self, model: str, stage: str, seed: int = 0) -> int | None:
     """The step of the best validation pass whose parameters the run's users get (``keep_best``),
     or None where the run keeps none (they get its latest checkpoint)."""
     from dggn_jax.train.checkpoint import BestParams
-    sel = BestParams(layout.best_dir(self.run_dir(model, stage))).selection()
+    sel = BestParams(layout.best_dir(self.run_dir(model, stage, seed))).selection()
     return None if sel is None else sel["step"]
 
   def stage_data(self, grasps: bool = True):
@@ -452,28 +482,43 @@ class Pipeline:
                        "or label again in a new --workdir")
 
   def _train(self, stage_name: str) -> dict:
+    """Train a stage's run of every training seed; the record is seed 0's, with ``seeds``
+    listing each seed's steps and validation figures."""
+    model, stage = TRAIN_RUNS[stage_name]
+    if stage == "outcome" and model not in self.recipe.outcome_models():
+      return {"skipped": f"[evaluate] {model} = false"}
+    waited = self._wait_compiled_ahead(stage_name)
+    per_seed = [self._train_seed(stage_name, seed) for seed in self.seeds(stage)]
+    out = dict(per_seed[0])
+    if len(per_seed) > 1:
+      keep = ("step", "loss", "accuracy", "best", "out_of_time")
+      out["seeds"] = [{k: r[k] for k in keep if k in r} for r in per_seed]
+    if stage_name in self._precompiled_runs:
+      out["precompiled"] = dict(self._precompiled_runs[stage_name], waited_s=waited)
+    return out
+
+  def _train_seed(self, stage_name: str, seed: int) -> dict:
     from dggn_jax.train.loop import train_stage
     model, stage = TRAIN_RUNS[stage_name]
-    cfg = self.recipe.training(model, stage)
+    cfg = self.recipe.training(model, stage, seed)
     with self._lock:
-      self._params.pop((model, stage), None)  # its checkpoint is about to change
-    init = self.params("dggn", "shape") if (model, stage) == ("dggn", "outcome") else None
-    initial, ahead_s = self._take_prebuilt(model, stage)
-    waited = self._wait_compiled_ahead(stage_name)
+      self._params.pop((model, stage, seed), None)  # its checkpoint is about to change
+    init = self.params("dggn", "shape") if model != "baseline" and stage == "outcome" else None
+    initial, ahead_s = self._take_prebuilt(model, stage) if seed == 0 else (None, None)
     # the shape network's first step compiled: the later stages' programs compile beside its training
     on_compiled = (lambda: self._start_precompile(self._order)) if self.ahead and stage_name == "train_shape" else None
+    if len(self.seeds(stage)) > 1:
+      print(f"-- {stage_name}: training seed {seed} of {len(self.seeds(stage))} --", flush=True)
     out = train_stage(self.model_config(model), cfg, self.stage_data(grasps=stage == "outcome"),
-                      self.run_dir(model, stage), init_params=init, progress=self.progress,
+                      self.run_dir(model, stage, seed), init_params=init, progress=self.progress,
                       should_stop=self._stop.is_set, initial=initial, on_compiled=on_compiled)
     params = out.pop("params")
     if out["out_of_time"] and self._stop.is_set():  # stopped because a stage beside it failed
       raise KeyboardInterrupt(f"{stage_name} stopped at step {out['step']} (checkpointed)")
     with self._lock:
-      self._params[model, stage] = params  # those of its last checkpoint: no restore to read them
+      self._params[model, stage, seed] = params  # those of its last checkpoint: no restore to read them
     if ahead_s is not None:
       out["initialised_ahead_s"] = ahead_s
-    if stage_name in self._precompiled_runs:
-      out["precompiled"] = dict(self._precompiled_runs[stage_name], waited_s=waited)
     return out
 
   def _wait_compiled_ahead(self, stage_name: str) -> float:
@@ -529,6 +574,9 @@ class Pipeline:
 
   def stage_train_baseline(self) -> dict:
     return self._train("train_baseline")
+
+  def stage_train_oracle(self) -> dict:
+    return self._train("train_oracle")
 
   # ------------------------------------------------------------------------------------------------
   def test_data(self):
@@ -593,7 +641,8 @@ class Pipeline:
     import jax
     if not jax.config.jax_compilation_cache_dir or self._precompiler is not None:
       return
-    runs = [s for s in order if s in ("train_dggn", "train_baseline") and self.checkpoint_step(*TRAIN_RUNS[s]) is None]
+    runs = [s for s in order if s in OUTCOME_STAGES and TRAIN_RUNS[s][0] in self.recipe.outcome_models()
+            and self.checkpoint_step(*TRAIN_RUNS[s]) is None]
     scoring = {"evaluate", "plan"} & set(order)
     if not runs and not scoring:
       return
@@ -672,8 +721,9 @@ class Pipeline:
   def _fingerprint(self, section: str) -> dict:
     from dggn_jax.data.shards import shard_files
     return {"section": self.recipe.section_hash(section), "model": self.recipe.section_hash("model"),
-            "checkpoints": {f"{m}-{s}": self.checkpoint_step(m, s) for m, s in TRAIN_RUNS.values()},
-            "selected": {f"{m}-{s}": self.selected_step(m, s) for m, s in TRAIN_RUNS.values()},
+            "seeds": self.recipe.seeds, "oracle": self.recipe.evaluate.oracle,
+            "checkpoints": {layout.run_entry(*r): self.checkpoint_step(*r) for r in self.runs()},
+            "selected": {layout.run_entry(*r): self.selected_step(*r) for r in self.runs()},
             "eval_shards": [p.name for p in shard_files(layout.labels_dir(self.workdir, balanced=True))]}
 
   def _cached(self, path: Path, fingerprint: dict):
@@ -684,7 +734,10 @@ class Pipeline:
     return None
 
   def stage_evaluate(self) -> dict:
-    from dggn_jax import evaluate
+    """Tables I-II for every outcome network and training seed (``evaluation.json``: ``outcome``
+    the mean over seeds, ``outcome_std`` the spread, ``outcome_seeds`` each seed's table, ``auc``
+    per seed, ``paired`` DGGN minus baseline with a t interval across seeds), and shape quality."""
+    from dggn_jax import evaluate, stats
     from dggn_jax.models import build
     path = layout.evaluation_file(self.workdir)
     fp = self._fingerprint("evaluate")
@@ -700,19 +753,32 @@ class Pipeline:
                        "(see W/labels_eval shard metadata); raise [eval_label] oversampling or lower its noise")
     angles = self.view_angles(scenes[0].scene_id)
     cats = np.array([s.category for s in scenes])
-    outcome = {}
-    for model in ("baseline", "dggn"):
+    voxels = self.voxels([s.scene_id for s in scenes])
+    per_seed: dict = {}
+    auc: dict = {}
+    for model in self.recipe.outcome_models():
       graphdef, _ = build(self.model_config(model), abstract=True)
-      params = self.params(model, "outcome")
-      outcome[model] = evaluate.outcome_table(graphdef, params, views, grasps, cats, angles,
-                                              elevations=cfg.elevations, batch=cfg.batch,
-                                              azimuths=cfg.azimuths)
+      for seed in self.seeds("outcome"):
+        params = self.params(model, "outcome", seed)
+        areas: dict = {}
+        per_seed.setdefault(model, []).append(evaluate.outcome_table(
+            graphdef, params, views, grasps, cats, angles, elevations=cfg.elevations, batch=cfg.batch,
+            azimuths=cfg.azimuths, occupancy=voxels if model == "oracle" else None, auc=areas))
+        auc.setdefault(model, []).append(areas)
+    outcome, spread = {}, {}
+    for model, tables in per_seed.items():
+      outcome[model], spread[model] = stats.mean_tables(tables)
+    paired = {str(float(el)): stats.paired_interval([t[float(el)]["all"] for t in per_seed["dggn"]],
+                                                    [t[float(el)]["all"] for t in per_seed["baseline"]])
+              for el in cfg.elevations}
     shape = self.shape_quality()
     counts = {c: int(np.sum(cats[np.asarray(grasps.scene)] == c)) for c in sorted(set(cats))}
-    result = {"fingerprint": fp, "outcome": outcome, "shape": shape, "eval_grasps": counts,
-              "eval_success_rate": float(np.mean(np.asarray(grasps.label)))}
+    result = {"fingerprint": fp, "outcome": outcome, "outcome_std": spread, "outcome_seeds": per_seed,
+              "auc": auc, "paired": paired, "seeds": len(self.seeds("outcome")), "shape": shape,
+              "eval_grasps": counts, "eval_success_rate": float(np.mean(np.asarray(grasps.label)))}
     atomic_write_json(path, result)
     return {"dggn_all": _all(outcome["dggn"]), "baseline_all": _all(outcome["baseline"]),
+            **({"oracle_all": _all(outcome["oracle"])} if "oracle" in outcome else {}),
             "test_iou": shape["test"]["voxel_iou"], **({"precompiled": ahead} if ahead else {})}
 
   def shape_quality(self) -> dict:
@@ -726,7 +792,8 @@ class Pipeline:
     graphdef, _ = build(self.model_config("dggn"), abstract=True)
     shape_params = self.params("dggn", "shape")
     shape = {"test": evaluate.shape_quality(graphdef, shape_params, self.recipe.model, views,
-                                            self.voxels([s.scene_id for s in scenes]), view_ids)}
+                                            self.voxels([s.scene_id for s in scenes]), view_ids,
+                                            categories=[s.category for s in scenes])}
     data = self.stage_data(grasps=False)
     tv = [s for s in load_scenes(layout.scenes_file(self.workdir)) if s.split in ("train", "val")]
     train_idx = np.asarray(data.train_scenes)
@@ -752,37 +819,43 @@ class Pipeline:
     remap = {s: k for k, s in enumerate(used)}
     execute = lambda scene_idx, a: executor(np.array([remap[int(i)] for i in scene_idx]), a)
     cats = np.array([s.category for s in scenes])
-    tables, trajectories, timings = {}, {}, {}
+    per_seed, trajectories, timings = {}, {}, {}
     with executor:  # ends its C MuJoCo worker processes, if it started any
       executor.start()  # (started with evaluate, or now: while the first scoring network compiles)
       for model in ("baseline", "dggn"):
         graphdef, _ = build(self.model_config(model), abstract=True)
-        params = self.params(model, "outcome")
-        for name in cfg.planners:
-          t0 = time.perf_counter()
-          planner = plan_eval.make_planner(name, cfg)
-          res, spent = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
-                                              max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed),
-                                              batch=self.recipe.evaluate.batch)
-          row = plan_eval.success_table(res, searches, cats)
-          row["seconds"] = round(time.perf_counter() - t0, 2)
-          timings.setdefault(name, {})[model] = spent
-          tables.setdefault(name, {})[model] = row
-          trajectories[f"{model}__{name}__actions"] = res.actions
-          trajectories[f"{model}__{name}__outcomes"] = res.outcomes
-          print(f"plan {model} {name}: {row['all']:.1f}% of {row['searches']} searches "
-                f"({row['seconds']:.0f} s: scoring {spent['score_s']:.0f} s, simulating {spent['grasps']} "
-                f"poses {spent['execute_s']:.0f} s)", flush=True)
+        for seed in self.seeds("outcome"):
+          params = self.params(model, "outcome", seed)
+          for name in cfg.planners:
+            t0 = time.perf_counter()
+            planner = plan_eval.make_planner(name, cfg)
+            res, spent = plan_eval.run_planning(graphdef, params, views, searches, planner, execute,
+                                                max_steps=cfg.max_steps, key=jax.random.PRNGKey(cfg.seed + seed),
+                                                batch=self.recipe.evaluate.batch)
+            row = plan_eval.success_table(res, searches, cats)
+            row["seconds"] = round(time.perf_counter() - t0, 2)
+            timings.setdefault(name, {}).setdefault(model, []).append(spent)
+            per_seed.setdefault(name, {}).setdefault(model, []).append(row)
+            if seed == 0:  # the trajectory figure draws the first seed's searches
+              trajectories[f"{model}__{name}__actions"] = res.actions
+              trajectories[f"{model}__{name}__outcomes"] = res.outcomes
+            print(f"plan {model} seed {seed} {name}: {row['all']:.1f}% of {row['searches']} searches "
+                  f"({row['seconds']:.0f} s: scoring {spent['score_s']:.0f} s, simulating {spent['grasps']} "
+                  f"poses {spent['execute_s']:.0f} s)", flush=True)
       timings["pool_startup_s"] = executor.pool_startup_s  # None: no worker processes
     self._executor = None  # closed: a later run makes another
-    for name, t in tables.items():
+    tables = {}
+    for name, models in per_seed.items():
+      t = tables[name] = {m: plan_eval.pooled_row(rows) for m, rows in models.items()}
       t["relative_improvement"] = plan_eval.relative_improvement(t["dggn"], t["baseline"])
     from dggn_jax.io import atomic_write_npz
     atomic_write_npz(layout.trajectories_file(self.workdir), scene=searches.scene,
                      view=searches.view, seed=searches.seed, initial_action=searches.initial_action,
                      **trajectories)
-    atomic_write_json(path, {"fingerprint": fp, "tables": tables, "searches": int(len(searches.scene)),
-                             "backend": backend, "timings": timings})
+    by_cat = {c: int(n) for c, n in zip(*np.unique(cats[searches.scene], return_counts=True))}
+    atomic_write_json(path, {"fingerprint": fp, "tables": tables, "seeds_tables": per_seed,
+                             "searches": int(len(searches.scene)), "searches_by_category": by_cat,
+                             "seeds": len(self.seeds("outcome")), "backend": backend, "timings": timings})
     return {name: {m: t[m]["all"] for m in ("baseline", "dggn")} for name, t in tables.items()}
 
   def _plan_executor(self):

@@ -68,19 +68,34 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   return 0
 
 
+def _overrides(args) -> list[str]:
+  """The recipe overrides of the command line: every --set, then --seeds."""
+  return list(args.set or ()) + ([f"seeds={args.seeds}"] if args.seeds is not None else [])
+
+
 def _quickstart(args) -> int:
-  return _run("quickstart", args.workdir, args.stages, not args.no_progress, args.set,
+  return _run("quickstart", args.workdir, args.stages, not args.no_progress, _overrides(args),
               not args.no_compile_cache, args.overlap)
 
 
 def _reproduce(args) -> int:
-  return _run(args.recipe, args.workdir, args.stages, not args.no_progress, args.set,
+  return _run(args.recipe, args.workdir, args.stages, not args.no_progress, _overrides(args),
               not args.no_compile_cache, args.overlap)
 
 
 def _stage(name):
-  return lambda args: _run(args.recipe, args.workdir, [name], not args.no_progress, args.set,
+  return lambda args: _run(args.recipe, args.workdir, [name], not args.no_progress, _overrides(args),
                            not args.no_compile_cache)
+
+
+def _positive(text: str) -> int:
+  try:
+    n = int(text)
+  except ValueError:
+    n = 0
+  if n < 1:
+    raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+  return n
 
 
 def register(subparsers, name: str) -> None:
@@ -123,6 +138,10 @@ def register(subparsers, name: str) -> None:
   p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                  help="override a recipe setting (TOML value), e.g. --set shape.steps=100 "
                  "--set 'model.projector_impl=\"pallas\"'; repeatable")
+  p.add_argument("--seeds", type=_positive, metavar="N",
+                 help="train every outcome network (DGGN, baseline, oracle) with N training seeds; each "
+                 "table cell is then the mean over them with its standard deviation, and DGGN minus "
+                 "baseline gets a 95 %% interval across seeds (default: the recipe's seeds)")
   p.add_argument("--no-progress", action="store_true", help="no progress bars")
   p.add_argument("--no-compile-cache", action="store_true",
                  help="do not keep compiled programs in WORKDIR/xla_cache (kept by default, so a "

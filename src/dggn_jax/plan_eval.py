@@ -20,6 +20,7 @@ from dggn_jax import plan
 from dggn_jax.evaluate import category_percent, grouped_logits
 from dggn_jax.models import preprocess_rgbd
 from dggn_jax.objects.asset import NOT_CATEGORIES
+from dggn_jax.stats import mean_std, wilson_interval
 from dggn_jax.train.steps import SceneViews
 
 
@@ -144,13 +145,34 @@ def run_planning(graphdef, params, views: SceneViews, searches: Searches, planne
 
 
 def success_table(result: plan.PlanResult, searches: Searches, scene_categories) -> dict:
-  """{category: success %, ..., "all": %, "searches": M, "mean_steps_to_success": ...}."""
+  """{category: success %, ..., "all": %, "searches": M, "successes": k, "mean_steps_to_success": ...}."""
   ok = np.asarray(result.success, bool)
   row = category_percent(ok, np.asarray(scene_categories)[searches.scene])
   row["searches"] = int(len(ok))
+  row["successes"] = int(ok.sum())
   steps = result.first_success_step[ok] + 1
   row["mean_steps_to_success"] = float(steps.mean()) if len(steps) else None
   return row
+
+
+def pooled_row(rows: list[dict]) -> dict:
+  """One planning row over training seeds (``success_table`` rows of the same searches): each
+  category's mean success %, and under "spread" the std over seeds per column, the Wilson 95 %
+  interval (in %) of the pooled "all" rate and its trials (searches x seeds); "seconds" is their sum."""
+  cols = [c for c in rows[0] if c == "all" or c not in NOT_CATEGORIES]
+  out = {c: mean_std([r[c] for r in rows if c in r])[0] for c in cols}
+  searches = int(rows[0]["searches"])
+  if any(int(r["searches"]) != searches for r in rows):
+    raise ValueError("pooled_row needs rows of the same searches (one per training seed)")
+  successes = sum(int(r["successes"]) for r in rows)
+  trials = searches * len(rows)
+  lo, hi = wilson_interval(successes, trials)
+  steps = [r["mean_steps_to_success"] for r in rows if r.get("mean_steps_to_success") is not None]
+  out.update(searches=searches, successes=successes, seconds=round(sum(r.get("seconds", 0.0) for r in rows), 2),
+             mean_steps_to_success=float(np.mean(steps)) if steps else None,
+             spread={"std": {c: mean_std([r[c] for r in rows if c in r])[1] for c in cols},
+                     "interval": [100 * lo, 100 * hi], "trials": trials, "seeds": len(rows)})
+  return out
 
 
 def relative_improvement(ours: dict, base: dict) -> dict:

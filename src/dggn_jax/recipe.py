@@ -1,16 +1,22 @@
 """Recipes: one TOML file names every stage's settings, from the objects to the report.
 
+    seeds        training seeds of the outcome networks (each table cell: mean and spread over them)
+    [perturbation]  pos_std (m), rot_std (rad): the one law that perturbs the seed grasps of the
+                 training, validation and test sets (mixed = true lets [label] / [eval_label] job
+                 tables set their own, on purpose)
     [objects]    set = "quickstart" | "vr101" (a standard set), seed; or path = an existing set dir
     [render]     scenes_per_object, image_size, seed, workers (0 = all cores), backend
     [label]      seed, settings ("label" | "reference"), piece_bins, trial (TrialSettings fields over
                  the preset, e.g. trial = { max_geom_pairs = 4 }) and job (LabelJob fields)
-    [eval_label] the same for the test split's balanced evaluation sets (balanced = true)
+    [eval_label] the same for the balanced sets of the val and test splits (balanced = true): the
+                 validation set that selects the networks is built exactly like the test set
     [gripper]    GripperSpec fields (the hand: opening, fingers, force, friction), one hand for
                  labelling, planning and the pre-grasp image the model sees; default a Franka-like
                  8 cm hand
     [model]      ModelConfig fields (one config builds DGGN and the baseline)
     [shape] [outcome] [baseline]   TrainConfig fields of the three training runs
-    [evaluate]   elevations, azimuths (views per elevation), batch, shape_views
+    [evaluate]   elevations, azimuths (views per elevation), batch, shape_views, oracle (also train
+                 and evaluate DGGN on the true voxels: the ceiling row of Tables I-II)
     [plan]       planners, repeats, max_steps, elevation, max_seeds_per_scene, ..., backend (the
                  simulator that executes the planners' poses; default [eval_label]'s)
 
@@ -24,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import tomllib
 from pathlib import Path
 
@@ -40,6 +47,20 @@ class ObjectsSection:
   set: str = "quickstart"  # a standard set name (dggn_jax.objects.sets.STANDARD_SETS)
   seed: int | None = None  # None: the standard set's own seed
   path: str | None = None  # an existing object set directory instead (e.g. with imported meshes)
+
+
+@dataclasses.dataclass(frozen=True)
+class PerturbationSection:
+  """The seed-perturbation law of every split (paper appendix: 5 cm and 20 degrees per axis)."""
+  pos_std: float = 0.05  # metres, per axis
+  rot_std: float = 0.3490658503988659  # radians (20 degrees), per Euler angle
+  mixed: bool = False  # True: [label] / [eval_label] job tables may set other laws (on purpose)
+
+  def __post_init__(self):
+    for name in ("pos_std", "rot_std"):
+      v = getattr(self, name)
+      if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"[perturbation] {name} must be a finite number >= 0, got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,6 +87,7 @@ class EvaluateSection:
   azimuths: int = 8  # views per elevation that classify each grasp (the rig has 8)
   batch: int = 256
   shape_views: int = 4  # views per scene reconstructed for the IoU table
+  oracle: bool = True  # DGGN on the true voxels too (trained and evaluated): the geometry ceiling
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +124,8 @@ class Recipe:
   baseline: TrainConfig
   evaluate: EvaluateSection
   plan: PlanSection
+  perturbation: PerturbationSection = PerturbationSection()
+  seeds: int = 1  # training seeds of the outcome networks
   source: str = ""  # where it was loaded from
 
   def section_hash(self, name: str) -> str:
@@ -118,17 +142,40 @@ class Recipe:
   def to_dict(self) -> dict:
     return {f.name: _asdict(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
-  def training(self, model: str, stage: str) -> TrainConfig:
-    """The section that trains ``model``'s ``stage``: [shape], [outcome] (DGGN) or [baseline]."""
-    return getattr(self, TRAIN_SECTIONS[model, stage])
+  def training(self, model: str, stage: str, seed: int = 0) -> TrainConfig:
+    """The section that trains ``model``'s ``stage``: [shape], [outcome] (DGGN and the oracle,
+    which takes the true voxels) or [baseline]; training seed ``seed`` (0 .. seeds - 1) draws its
+    initialisation and batches from the section's seed + ``seed``."""
+    cfg = getattr(self, TRAIN_SECTIONS[model, stage])
+    if model == "oracle":
+      cfg = dataclasses.replace(cfg, true_geometry=True)
+    return dataclasses.replace(cfg, seed=cfg.seed + seed) if seed else cfg
+
+  def outcome_models(self) -> tuple[str, ...]:
+    """The outcome networks the recipe trains and evaluates."""
+    return ("baseline", "dggn") + (("oracle",) if self.evaluate.oracle else ())
 
   def label_job(self, which: str = "label"):
     from dggn_jax.sim.label import LabelJob
     section = getattr(self, which)
     job = dict(section.job)
+    law = self.perturbation
+    for key in ("pos_std", "rot_std"):
+      if key in job and not law.mixed and not math.isclose(float(job[key]), getattr(law, key), rel_tol=1e-6):
+        raise ValueError(f"[{which}] job sets {key} = {job[key]} but [perturbation] {key} is {getattr(law, key)}: "
+                         "training, validation and test grasps are drawn from one law. Set it once in "
+                         "[perturbation] (and remove it from the job table), or set [perturbation] mixed = true "
+                         "to draw the splits from different laws on purpose")
+      job.setdefault(key, getattr(law, key))
     if which == "eval_label":
       job["balanced"] = True
     return configs.from_dict(LabelJob, job, f"[{which}] LabelJob")
+
+  def perturbation_laws(self) -> dict[str, list[float]]:
+    """{"train": [pos_std m, rot_std rad], "validation": [...], "test": [...]} as labelled."""
+    train, held_out = self.label_job("label"), self.label_job("eval_label")
+    return {"train": [train.pos_std, train.rot_std], "validation": [held_out.pos_std, held_out.rot_std],
+            "test": [held_out.pos_std, held_out.rot_std]}
 
   def trial_settings(self, which: str = "label"):
     from dggn_jax.sim.settings import LABEL_SETTINGS, REFERENCE_SETTINGS
@@ -152,13 +199,15 @@ def _asdict(x):
 
 # Section fields added after workdirs were first written, with their default: left out of the
 # section's hash while at it, so finished stages of older workdirs stay cached.
-_ADDED_LATER = {"plan": {"backend": ""}}
+_ADDED_LATER = {"plan": {"backend": ""}, "evaluate": {"oracle": True}}
 
-_SECTIONS = {"objects": ObjectsSection, "render": RenderSection, "label": LabelSection,
+_SECTIONS = {"perturbation": PerturbationSection, "objects": ObjectsSection, "render": RenderSection,
+             "label": LabelSection,
              "eval_label": LabelSection, "gripper": GripperSpec, "evaluate": EvaluateSection,
              "plan": PlanSection}
 _TRAIN_STAGES = {"shape": "shape", "outcome": "outcome", "baseline": "outcome"}
-TRAIN_SECTIONS = {("dggn", "shape"): "shape", ("dggn", "outcome"): "outcome", ("baseline", "outcome"): "baseline"}
+TRAIN_SECTIONS = {("dggn", "shape"): "shape", ("dggn", "outcome"): "outcome", ("baseline", "outcome"): "baseline",
+                  ("oracle", "outcome"): "outcome"}
 
 
 def builtin_recipes() -> list[str]:
@@ -225,6 +274,9 @@ def apply_override(raw: dict, text: str) -> None:
   """Set one "a.b.c=value" in the raw recipe dict (value parsed as TOML; bare words as strings)."""
   key, sep, value = text.partition("=")
   parts = [k.strip() for k in key.split(".")]
+  if sep and parts in (["seeds"], ["name"]):  # the recipe's top-level keys
+    raw[parts[0]] = configs.toml_value(value)
+    return
   if not sep or len(parts) < 2 or not all(parts):
     raise ValueError(f"--set needs SECTION.KEY=VALUE (e.g. shape.steps=100), got {text!r}")
   v = configs.toml_value(value)
@@ -237,14 +289,18 @@ def apply_override(raw: dict, text: str) -> None:
 
 
 def recipe_from_dict(raw: dict, source: str = "") -> Recipe:
-  known = {"name", *_SECTIONS, "model", *_TRAIN_STAGES}
+  known = {"name", "seeds", *_SECTIONS, "model", *_TRAIN_STAGES}
   unknown = set(raw) - known
   if unknown:
     raise ValueError(f"{source or 'recipe'}: unknown sections {sorted(unknown)}; known: {sorted(known)}")
   for k, v in raw.items():
-    if k != "name" and not isinstance(v, dict):
+    if k not in ("name", "seeds") and not isinstance(v, dict):
       raise ValueError(f"{source or 'recipe'}: [{k}] must be a table of settings")
-  out = {"name": str(raw.get("name", Path(source).stem or "recipe")), "source": source}
+  seeds = raw.get("seeds", 1)
+  if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+    raise ValueError(f"{source or 'recipe'}: seeds (the outcome networks' training seeds) must be an integer "
+                     f">= 1, got {seeds!r}")
+  out = {"name": str(raw.get("name", Path(source).stem or "recipe")), "source": source, "seeds": seeds}
   for k, cls in _SECTIONS.items():
     out[k] = configs.from_dict(cls, raw.get(k, {}), f"[{k}]")
   if "gripper" in raw.get("model", {}):

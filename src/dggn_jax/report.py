@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import time
 from pathlib import Path
 
@@ -14,12 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dggn_jax import evaluate, geometry, layout, pregrasp, projector, viz
+from dggn_jax import charts, diagnostics, evaluate, geometry, headline, layout, pregrasp, projector, viz
 from dggn_jax.data.shards import iter_shards
-from dggn_jax.io import atomic_open, read_json
+from dggn_jax.io import atomic_open, atomic_write_json, read_json
 from dggn_jax.models import build, preprocess_rgbd
 from dggn_jax.models.networks import apply
-from dggn_jax.objects.asset import category_order
+from dggn_jax.objects.asset import CATEGORIES, category_order
 from dggn_jax.pipeline import RECORD_KEYS, STAGES
 from dggn_jax.versions import host_line, versions_line
 
@@ -27,49 +28,105 @@ from dggn_jax.versions import host_line, versions_line
 PAPER = {"outcome": {"baseline": {15: 71.42, 45: 71.32, 30: 69.50, 60: 70.18},
                      "dggn": {15: 76.55, 45: 77.25, 30: 75.27, 60: 75.76}},
          "planning": {"baseline": 55.85, "dggn": 61.46}}
-NAMES = {"baseline": "baseline CNN", "dggn": "DGGN"}
+NAMES = {"baseline": "baseline CNN", "dggn": "DGGN", "oracle": "DGGN, true voxels (oracle)"}
+MIN_SEARCHES_FOR_RELATIVE = 100  # fewer searches: a relative improvement is noise, not printed
 
 
 def _fmt(v, digits: int = 2) -> str:
   return "–" if v is None else f"{v:.{digits}f}"
 
 
-def outcome_markdown(outcome: dict, elevations, caption: str) -> str:
-  """Rows 'baseline CNN (el)' / 'DGGN (el)' per elevation; the better of each pair in bold."""
-  cols = category_order(k for m in outcome for e in elevations for k in _row(outcome[m], e)) + ["all"]
+def outcome_markdown(outcome: dict, elevations, caption: str, spread: dict | None = None) -> str:
+  """Rows 'baseline CNN (el)' / 'DGGN (el)' [/ the oracle's] per elevation, each cell the mean
+  over training seeds with ``spread``'s standard deviation; the better of baseline and DGGN in
+  bold."""
+  models = [m for m in ("baseline", "dggn", "oracle") if m in outcome]
+  cols = category_order(k for m in models for e in elevations for k in _row(outcome[m], e)) + ["all"]
   lines = [f"**{caption}**", "", "| method / category | " + " | ".join(cols) + " |",
            "| --- |" + " ---: |" * len(cols)]
   for el in elevations:
-    rows = {m: _row(outcome[m], el) for m in ("baseline", "dggn")}
-    for m in ("baseline", "dggn"):
+    rows = {m: _row(outcome[m], el) for m in models}
+    sds = {m: _row((spread or {}).get(m, {}), el) for m in models}
+    for m in models:
       other = rows["dggn" if m == "baseline" else "baseline"]
       cells = []
       for c in cols:
-        v = rows[m].get(c)
-        bold = v is not None and other.get(c) is not None and v > other[c]
-        cells.append(f"**{v:.2f}**" if bold else _fmt(v))
+        v, sd = rows[m].get(c), sds[m].get(c)
+        text = _fmt(v) + (f" ± {sd:.2f}" if sd is not None and v is not None else "")
+        bold = m != "oracle" and v is not None and other.get(c) is not None and v > other[c]
+        cells.append(f"**{text}**" if bold else text)
       lines.append(f"| {NAMES[m]} ({el:g}) | " + " | ".join(cells) + " |")
   lines.append("| random guess | " + " | ".join("50.00" for _ in cols) + " |")
   return "\n".join(lines) + "\n"
+
+
+def paired_markdown(evaluation: dict, elevations) -> list[str]:
+  """DGGN minus baseline per elevation, paired by training seed, with its 95 % t interval, and
+  each network's ROC AUC (mean over seeds) beside it."""
+  paired, auc = evaluation.get("paired", {}), evaluation.get("auc", {})
+  seeds = evaluation.get("seeds", 1)
+  models = [m for m in ("baseline", "dggn", "oracle") if m in auc]
+  head = "| elevation | DGGN − baseline (points) | 95 % interval | per seed | " + \
+      " | ".join(f"AUC {NAMES[m]}" for m in models) + " |"
+  lines = [f"**DGGN minus baseline, paired by training seed ({seeds} seed{'s' if seeds != 1 else ''})**", "",
+           head, "| --- | ---: | --- | --- |" + " ---: |" * len(models)]
+  for el in elevations:
+    p = paired.get(str(float(el)))
+    if p is None:
+      continue
+    ci = f"[{p['low']:+.2f}, {p['high']:+.2f}]" if p.get("low") is not None else "– (one seed)"
+    aucs = []
+    for m in models:
+      vals = [a.get(str(float(el)), a.get(float(el))) for a in auc[m]]
+      vals = [v for v in vals if v is not None]
+      aucs.append(f"{np.mean(vals):.3f}" if vals else "–")
+    lines.append(f"| {el:g} | {p['mean']:+.2f} | {ci} | {', '.join(f'{d:+.1f}' for d in p['per_seed'])} | "
+                 + " | ".join(aucs) + " |")
+  lines.append("")
+  if seeds < 2:
+    lines += ["With one training seed there is no interval: two trainings of the same labels can differ by "
+              "several points, so a single run cannot show a gap between the methods.", ""]
+  return lines
 
 
 def _row(table: dict, el) -> dict:
   return table.get(str(float(el)), table.get(float(el), {}))
 
 
-def planning_markdown(tables: dict) -> str:
+def planning_markdown(tables: dict, searches_by_category: dict | None = None) -> str:
+  """Per planner: success % per category (mean over training seeds ± their std), the searches
+  behind each cell, and the Wilson 95 % interval of the pooled 'all' rate. The relative
+  improvement is printed only over at least ``MIN_SEARCHES_FOR_RELATIVE`` searches."""
   out = []
+  counts = searches_by_category or {}
   for planner, t in tables.items():
     cols = category_order(t["dggn"]) + ["all"]
     lines = [f"**Planning success (%) with {planner}, up to the recipe's max steps**", "",
-             "| method / category | " + " | ".join(cols) + " | searches |",
-             "| --- |" + " ---: |" * (len(cols) + 1)]
+             "| method / category | " + " | ".join(cols) + " | searches x seeds | 95 % interval (all) |",
+             "| --- |" + " ---: |" * (len(cols) + 2)]
     for m in ("baseline", "dggn"):
       other = t["dggn" if m == "baseline" else "baseline"]
-      cells = [f"**{t[m][c]:.2f}**" if t[m][c] > other.get(c, 1e9) else _fmt(t[m][c]) for c in cols]
-      lines.append(f"| {NAMES[m]} + {planner} | " + " | ".join(cells) + f" | {t[m]['searches']} |")
+      sd = t[m].get("spread", {}).get("std", {})
+      cells = []
+      for c in cols:
+        text = _fmt(t[m][c]) + (f" ± {sd[c]:.2f}" if sd.get(c) is not None else "")
+        cells.append(f"**{text}**" if t[m][c] > other.get(c, 1e9) else text)
+      spread = t[m].get("spread", {})
+      seeds = spread.get("seeds", 1)
+      lo_hi = spread.get("interval")
+      ci = f"[{lo_hi[0]:.1f}, {lo_hi[1]:.1f}]" if lo_hi else "–"
+      lines.append(f"| {NAMES[m]} + {planner} | " + " | ".join(cells) + f" | {t[m]['searches']} x {seeds} | {ci} |")
+    if counts:
+      lines.append("| searches per seed | " + " | ".join(str(counts.get(c, sum(counts.values()) if c == "all" else "–"))
+                                                for c in cols) + " | | |")
     rel = t.get("relative_improvement", {})
-    lines.append("| rel. improvement (%) | " + " | ".join(_fmt(rel.get(c)) for c in cols) + " | |")
+    n_all = t["dggn"]["searches"]
+
+    def rel_cell(c):
+      n = n_all if c == "all" else counts.get(c, n_all if not counts else 0)
+      return _fmt(rel.get(c)) if n >= MIN_SEARCHES_FOR_RELATIVE else "(n < 100)"
+
+    lines.append("| rel. improvement (%) | " + " | ".join(rel_cell(c) for c in cols) + " | | |")
     out.append("\n".join(lines) + "\n")
   return "\n".join(out)
 
@@ -140,7 +197,7 @@ def times_markdown(stages: dict) -> str:
 
 
 TRAIN_STAGES = (("train_shape", "shape network"), ("train_dggn", "DGGN outcome"),
-                ("train_baseline", "baseline CNN outcome"))
+                ("train_baseline", "baseline CNN outcome"), ("train_oracle", "oracle outcome (true voxels)"))
 
 
 def training_markdown(stages: dict) -> list[str]:
@@ -158,6 +215,11 @@ def training_markdown(stages: dict) -> list[str]:
         f"step {rec['step']} (the last)"
     cut = " (time budget)" if rec.get("out_of_time") else ""
     rows.append(f"| {what} | {rec['step']}{cut} | {last} | {used} |")
+    for k, r in enumerate(rec.get("seeds", [])[1:], start=1):
+      best = r.get("best")
+      used = f"step {best['step']} (best {best['metric']} {best['value']:.3f})" if best else f"step {r['step']} (the last)"
+      last = ", ".join(f"{key} {r[key]:.3f}" for key in ("loss", "accuracy") if key in r)
+      rows.append(f"| {what}, seed {k} | {r['step']}{' (time budget)' if r.get('out_of_time') else ''} | {last} | {used} |")
   if not rows:
     return []
   return ["## Training", "", "| network | steps | last validation pass | parameters used |",
@@ -234,7 +296,17 @@ def _one_per_category(scenes, n: int) -> list[int]:
   return out[:n]
 
 
-def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int = 3) -> Path:
+def _per_category(categories: np.ndarray, ok: np.ndarray, per_label: int = 1) -> list[int]:
+  """Row indices: for every category present (in table order), its first ``per_label``
+  successes and failures."""
+  out = []
+  for c in category_order(set(categories.tolist())):
+    mine = categories == c
+    out += list(np.flatnonzero(mine & ok)[:per_label]) + list(np.flatnonzero(mine & ~ok)[:per_label])
+  return out
+
+
+def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int = 1) -> Path:
   """Successful and failed evaluation grasps: the grasp in the input view (the pre-grasp image, the
   open gripper drawn in by ``dggn_jax.pregrasp``, when the model sees it so; the dot marks the grasp
   centre), and DGGN's local 48x48 depth and silhouette from the predicted grid next to the same from
@@ -247,7 +319,7 @@ def figure_local_views(pipe, scenes, views, grasps, path: Path, per_label: int =
   angles = pipe.view_angles(scenes[0].scene_id)
   v = int(np.flatnonzero(np.isclose(angles[:, 1], 45.0))[0]) if np.any(np.isclose(angles[:, 1], 45.0)) else 0
   labels = np.asarray(grasps.label) > 0.5
-  picks = list(np.flatnonzero(labels)[:per_label]) + list(np.flatnonzero(~labels)[:per_label])
+  picks = _per_category(np.array([scenes[int(i)].category for i in np.asarray(grasps.scene)]), labels, per_label)
   H, W = views.depth.shape[-2:]
   rows, names = [], []
   for g in picks:
@@ -289,7 +361,7 @@ def figure_planning(pipe, scenes, views, path: Path, model: str = "dggn", planne
   planner = planner or planners[0]
   acts, outs = data[f"{model}__{planner}__actions"], data[f"{model}__{planner}__outcomes"]
   ok = outs.any(0)
-  order = list(np.flatnonzero(ok)[: n // 2]) + list(np.flatnonzero(~ok)[: n - min(n // 2, ok.sum())])
+  order = _per_category(np.array([scenes[int(i)].category for i in data["scene"]]), ok)
   H, W = views.depth.shape[-2:]
   rows, names = [], []
   for m in order:
@@ -306,61 +378,83 @@ def figure_planning(pipe, scenes, views, path: Path, model: str = "dggn", planne
 
 
 def figure_accuracy(evaluation: dict, path: Path) -> Path:
-  out = evaluation["outcome"]
+  """Accuracy by elevation (mean over seeds, error bars their std, the paper's figures beside)."""
+  out, spread = evaluation["outcome"], evaluation.get("outcome_std", {})
   els = sorted(float(e) for e in out["dggn"])
-  series = {NAMES[m]: (els, [out[m][_key(out[m], e)]["all"] for e in els]) for m in ("baseline", "dggn")}
-  series["random guess"] = (els, [50.0] * len(els))
-  chart = viz.line_chart(series, "outcome accuracy (all categories) by elevation", "elevation (deg)",
-                         "accuracy %")
-  first = _key(out["dggn"], els[0])
-  cats = category_order(out["dggn"][first])
-  bars = viz.bar_chart(cats + ["all"], {NAMES[m]: [out[m][_key(out[m], els[0])].get(c) for c in cats + ["all"]]
-                                         for m in ("baseline", "dggn")},
-                       f"accuracy by category at {els[0]:g} deg", "accuracy %", floor=50.0, ylim=(0, 100))
-  return viz.save_png(_stack([chart, bars]), path)
+  series = {}
+  for m in ("baseline", "dggn", "oracle"):
+    if m in out:
+      sd = [_row(spread.get(m, {}), e).get("all") for e in els]
+      series[NAMES[m]] = (els, [_row(out[m], e)["all"] for e in els], sd if any(v is not None for v in sd) else None)
+  paper = {NAMES[m]: {float(e): v for e, v in PAPER["outcome"][m].items()} for m in ("baseline", "dggn")}
+  return charts.elevation_chart(series, path, title="outcome accuracy (all categories) by elevation",
+                                paper=paper)
 
 
-def _key(table: dict, el: float):
-  return next(k for k in table if float(k) == float(el))
+def figure_categories(evaluation: dict, path: Path) -> Path:
+  """Accuracy by category at the first elevation, with the grasps behind each column."""
+  out, spread = evaluation["outcome"], evaluation.get("outcome_std", {})
+  el = sorted(float(e) for e in out["dggn"])[0]
+  grasps = evaluation.get("eval_grasps", {})
+  cats = category_order(list(grasps) + list(CATEGORIES)) + ["all"]
+  series = {}
+  for m in ("baseline", "dggn", "oracle"):
+    if m in out:
+      sd = [_row(spread.get(m, {}), el).get(c) for c in cats]
+      series[NAMES[m]] = ([_row(out[m], el).get(c) for c in cats], sd if any(v is not None for v in sd) else None)
+  counts = [grasps.get(c, 0) if c != "all" else sum(grasps.values()) for c in cats]
+  return charts.category_bars(cats, series, path, title=f"accuracy by category at {el:g} deg",
+                              ylabel="accuracy (%)", chance=50.0, counts=counts)
+
+
+def figure_paired(evaluation: dict, path: Path) -> Path | None:
+  """The paired DGGN-minus-baseline difference per elevation with its 95 % interval."""
+  rows = {f"{float(el):g} deg": (p["mean"], p["low"], p["high"]) for el, p in evaluation.get("paired", {}).items()
+          if p.get("low") is not None}
+  if not rows:
+    return None
+  return charts.interval_chart(rows, path, title="DGGN minus baseline CNN, paired by training seed (95 % t interval)",
+                               xlabel="accuracy difference (points)")
 
 
 def figure_planning_bars(planning: dict, path: Path) -> Path:
-  charts = []
+  """Planning success by category, one chart per planner (the last one's file is returned)."""
+  counts = planning.get("searches_by_category", {})
+  paths = []
   for planner, t in planning["tables"].items():
     cats = category_order(t["dggn"]) + ["all"]
-    charts.append(viz.bar_chart(cats, {NAMES[m]: [t[m].get(c) for c in cats] for m in ("baseline", "dggn")},
-                                f"planning success with {planner}", "success %", ylim=(0, 100)))
-  return viz.save_png(_stack(charts), path)
-
-
-def figure_training(workdir: Path, path: Path) -> Path | None:
-  charts = []
-  for (model, stage), title in ((("dggn", "shape"), "shape network loss"),
-                                (("dggn", "outcome"), "outcome loss (DGGN)"),
-                                (("baseline", "outcome"), "outcome loss (baseline CNN)")):
-    f = layout.run_dir(workdir, model, stage) / "metrics.jsonl"
-    if not f.exists():
-      continue
-    rows = [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
     series = {}
-    for split in ("train", "val"):
-      r = [x for x in rows if x.get("split") == split and "loss" in x]
-      if r:
-        series[split] = ([x["step"] for x in r], [x["loss"] for x in r])
+    for m in ("baseline", "dggn"):
+      sd = t[m].get("spread", {}).get("std", {})
+      series[NAMES[m]] = ([t[m].get(c) for c in cats], [sd.get(c) for c in cats] if sd else None)
+    target = path if len(planning["tables"]) == 1 else path.with_name(f"{path.stem}_{planner}{path.suffix}")
+    paths.append(charts.category_bars(cats, series, target, title=f"planning success with {planner}",
+                                      ylabel="success (%)", counts=[counts.get(c, sum(counts.values()) if c == "all" else 0)
+                                                                   for c in cats] if counts else None))
+  return paths
+
+
+def figure_training(pipe, path: Path) -> Path | None:
+  """Loss curves of every training run, the seeds of one network in one panel."""
+  panels = []
+  for model, stage, title in (("dggn", "shape", "shape network"), ("dggn", "outcome", "DGGN outcome"),
+                              ("baseline", "outcome", "baseline CNN outcome"),
+                              ("oracle", "outcome", "oracle outcome (true voxels)")):
+    series: dict = {}
+    for seed in pipe.seeds(stage):
+      rows = _metrics(pipe.run_dir(model, stage, seed))
+      for split in ("train", "val"):
+        r = [x for x in rows if x.get("split") == split and "loss" in x]
+        if r:
+          series.setdefault(split, []).append(([x["step"] for x in r], [x["loss"] for x in r]))
     if series:
-      charts.append(viz.line_chart(series, title, "step", "loss"))
-  return viz.save_png(_stack(charts), path) if charts else None
+      panels.append((title, series))
+  return charts.training_curves(panels, path) if panels else None
 
 
-def _stack(images):
-  from PIL import Image
-  w = max(i.width for i in images)
-  out = Image.new("RGB", (w, sum(i.height for i in images)), "white")
-  y = 0
-  for i in images:
-    out.paste(i, (0, y))
-    y += i.height
-  return out
+def _metrics(run: Path) -> list[dict]:
+  f = run / "metrics.jsonl"
+  return [json.loads(line) for line in f.read_text().splitlines() if line.strip()] if f.exists() else []
 
 
 # --------------------------------------------------------------------------------------------------
@@ -393,7 +487,8 @@ def _simulator(planning: dict) -> str:
 
 
 def write_report(pipe) -> Path:
-  """Write ``W/report/report.md`` and its figures; returns the markdown path."""
+  """Write ``W/report/report.md``, its figures and ``W/report/headline.json``; returns the
+  markdown path."""
   W = pipe.workdir
   stages = read_json(layout.stages_file(W)) if layout.stages_file(W).exists() else {}
   if not any("finished" in rec for name, rec in stages.items() if name != "report"):
@@ -405,36 +500,46 @@ def write_report(pipe) -> Path:
   evaluation = read_json(layout.evaluation_file(W)) if layout.evaluation_file(W).exists() else None
   planning = read_json(layout.planning_file(W)) if layout.planning_file(W).exists() else None
   dev = jax.devices()[0]
+  device = f"{dev.device_kind} ({dev.platform})"
   host, packages = host_line(), versions_line()
   md = [f"# dggn_jax report: recipe `{recipe.name}`", "",
-        f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {dev.device_kind} ({dev.platform}). "
+        f"Written {time.strftime('%Y-%m-%d %H:%M')} from `{W}` on {device}. "
         f"Recipe: `{recipe.source}`.", "", f"Packages: {packages}.", "", f"Host: {host}.", ""]
   md += provenance_markdown(stages, host, packages)
   md += _changes_markdown(recipe)
   md += ["## Stages and their wall time", "", times_markdown(stages), ""]
-  md += _data_section(stages)
+  md += _data_section(stages, recipe)
   md += training_markdown(stages)
   figs = {}
+  warnings = []
   if evaluation:
-    out_t = evaluation["outcome"]
+    out_t, spread = evaluation["outcome"], evaluation.get("outcome_std")
     els = [float(e) for e in recipe.evaluate.elevations]
     seen = [e for e in els if e in (15.0, 45.0)]
     novel = [e for e in els if e not in (15.0, 45.0)]
     n = sum(evaluation["eval_grasps"].values())
+    seeds = evaluation.get("seeds", 1)
     md += ["## Grasp outcome prediction on novel objects (Tables I and II)", "",
            f"{n} balanced evaluation grasps of the test objects ({json.dumps(evaluation['eval_grasps'])}; "
            f"success rate {100 * evaluation['eval_success_rate']:.1f} %), each classified from "
-           f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Binomial standard error of an 'all' "
-           f"cell at 75 %: about {evaluate.se_points(n, 0.75):.1f} points.", ""]
+           f"{recipe.evaluate.azimuths} azimuth(s) per elevation. Each cell is the mean over {seeds} training "
+           f"seed{'s' if seeds != 1 else ''}{' ± their standard deviation' if seeds > 1 else ''}. Binomial "
+           f"standard error of one seed's 'all' cell at 75 %: about {evaluate.se_points(n, 0.75):.1f} points.", ""]
     eval_labels = layout.labels_dir(W, balanced=True)
     if eval_labels.is_dir():
-      md += absent_categories_markdown((m for _, _, m in iter_shards(eval_labels)), evaluation["eval_grasps"])
+      test_ids = {sc.scene_id for sc in pipe.test_data()[0]}
+      md += absent_categories_markdown((m for _, _, m in iter_shards(eval_labels) if m["scene_id"] in test_ids),
+                                       evaluation["eval_grasps"])
     if seen:
-      md += [outcome_markdown(out_t, seen, "Table I: accuracy (%) from seen elevations"), ""]
+      md += [outcome_markdown(out_t, seen, "Table I: accuracy (%) from seen elevations", spread), ""]
     if novel:
-      md += [outcome_markdown(out_t, novel, "Table II: accuracy (%) from novel elevations"), ""]
+      md += [outcome_markdown(out_t, novel, "Table II: accuracy (%) from novel elevations", spread), ""]
     md += ["The paper (all categories): baseline CNN 71.42 / 71.32 (15 / 45 deg), 69.50 / 70.18 "
            "(30 / 60); DGGN 76.55 / 77.25, 75.27 / 75.76.", ""]
+    if "oracle" in out_t:
+      md += ["The oracle row is DGGN's outcome network trained and evaluated on the scenes' true 32³ voxels "
+             "instead of the predicted grid: the ceiling of the geometry pathway.", ""]
+    md += paired_markdown(evaluation, els)
     s = evaluation["shape"]
     md += ["## Shape generation (single view)", "",
            "| objects | voxel IoU | foreground depth L1 (mm) |", "| --- | ---: | ---: |"]
@@ -442,36 +547,62 @@ def write_report(pipe) -> Path:
       if split in s:
         md.append(f"| {split} | {s[split]['voxel_iou']:.3f} | {1000 * s[split]['depth_l1_m']:.1f} |")
     md.append("")
+    by_cat = s.get("test", {}).get("by_category", {}).get("voxel_iou")
+    if by_cat:
+      md += ["Test IoU by category: " + ", ".join(f"{c} {v:.3f}" for c, v in by_cat.items()) + ".", ""]
     figs["accuracy"] = figure_accuracy(evaluation, out / "accuracy.png")
+    figs["categories"] = figure_categories(evaluation, out / "accuracy_by_category.png")
+    figs["paired"] = figure_paired(evaluation, out / "paired_difference.png")
+    metrics = {f"{NAMES[m]} seed {k}": _metrics(pipe.run_dir(m, "outcome", k))
+               for m in recipe.outcome_models() for k in pipe.seeds("outcome")}
+    warnings = diagnostics.diagnose(outcome=out_t, eval_grasps=evaluation["eval_grasps"], metrics=metrics,
+                                    categories=_expected_categories(pipe))
   if planning:
     md += ["## Analysis-by-synthesis planning in simulation (Table III)", "",
-           f"{planning['searches']} searches per method, each executed step by step in the labelling "
-           f"trial{_simulator(planning)}. The paper: baseline CNN + CEM 55.85 %, DGGN + CEM 61.46 % (rel. improvement 10.03 %).", "",
-           planning_markdown(planning["tables"]), ""]
-    figs["planning_bars"] = figure_planning_bars(planning, out / "planning_success.png")
+           f"{planning['searches']} searches per method and training seed, each executed step by step in the "
+           f"labelling trial{_simulator(planning)}. The paper: baseline CNN + CEM 55.85 %, DGGN + CEM 61.46 % "
+           "(rel. improvement 10.03 %).", "",
+           planning_markdown(planning["tables"], planning.get("searches_by_category")), ""]
+    for k, p in enumerate(figure_planning_bars(planning, out / "planning_success.png")):
+      figs[f"planning_bars{k}"] = p
   try:
     scenes, views, grasps = pipe.test_data()
-    figs["shapes"] = figure_shapes(pipe, scenes, views, pipe.params("dggn", "shape"), out / "shapes.png")
+    figs["shapes"] = figure_shapes(pipe, scenes, views, pipe.params("dggn", "shape"), out / "shapes.png",
+                                   max_scenes=len(CATEGORIES))
     figs["local"] = figure_local_views(pipe, scenes, views, grasps, out / "local_views.png")
     if planning:
       figs["trajectories"] = figure_planning(pipe, scenes, views, out / "planning_trajectories.png")
   except FileNotFoundError as e:
     md += [f"(figures of the test scenes skipped: {e})", ""]
-  figs["training"] = figure_training(W, out / "training.png")
-  captions = {"accuracy": "Outcome accuracy by elevation and by category",
-              "planning_bars": "Planning success by category",
+  figs["training"] = figure_training(pipe, out / "training.png")
+  if warnings:
+    md[md.index("## Stages and their wall time"):md.index("## Stages and their wall time")] = \
+        ["## Warnings", "", *[f"- {w}" for w in warnings], ""]
+  captions = {"accuracy": "Outcome accuracy by elevation (mean over seeds, ±1 std; hollow: the paper)",
+              "categories": "Outcome accuracy by category",
+              "paired": "DGGN minus baseline per elevation, paired by seed",
               "shapes": "Inputs and reconstructions (* voxels rendered from a novel 60 deg view)",
-              "local": "DGGN's local 48x48 gripper views (predicted vs true grid)",
+              "local": "DGGN's local 48x48 gripper views (predicted vs true grid), every category",
               "trajectories": "Planning trajectories (DGGN): blue start, red failed steps, green success",
-              "training": "Training curves"}
+              "training": "Training curves (every training seed)"}
   md += ["## Figures", ""]
   for k, p in figs.items():
     if p is not None:
-      md += [f"**{captions[k]}**", "", f"![{k}]({Path(p).name})", ""]
+      caption = captions.get(k, f"Planning success by category ({Path(p).stem})")
+      md += [f"**{caption}**", "", f"![{k}]({Path(p).name})", ""]
+  head = headline.build_headline(recipe=recipe, device=device, stages=stages, evaluation=evaluation,
+                                 planning=planning, commit=headline.source_commit())
+  headline.check_headline(head)
+  atomic_write_json(layout.headline_file(W), head)
   path = layout.report_file(W)
   with atomic_open(path, "w") as fh:
     fh.write("\n".join(md) + "\n")
   return path
+
+
+def _expected_categories(pipe) -> list[str]:
+  """The categories of the run's test objects (each should have evaluation grasps)."""
+  return category_order({sc.category for sc in pipe.test_data()[0]})
 
 
 def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
@@ -494,7 +625,7 @@ def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
     s = stats[cat]
     scenes = f"{s['scenes']} test scene{'s' if s['scenes'] != 1 else ''}"
     if s["seeds"] == 0:
-      parts.append(f"**{cat}**: the antipodal sampler found no seed grasp on its {scenes}")
+      parts.append(f"**{cat}**: the seed sampler found no verified seed grasp on its {scenes}")
     else:
       half = s["per_seed"] // 2
       parts.append(f"**{cat}**: none of its {s['seeds']} seed grasps on {scenes} got a balanced set of "
@@ -503,14 +634,28 @@ def absent_categories_markdown(metas, eval_grasps: dict) -> list[str]:
           + "; ".join(parts) + ".", ""]
 
 
-def _data_section(stages: dict) -> list[str]:
-  """Each data stage's own counts; its times and host are in the header and the stage table."""
+def _data_section(stages: dict, recipe=None) -> list[str]:
+  """The perturbation law of each split (with ``recipe``), and each data stage's own counts (per
+  category for the label stages); its times and host are in the header and the stage table."""
   lines = ["## Data", ""]
+  if recipe is not None:
+    laws = recipe.perturbation_laws()
+    law_text = "; ".join(f"{k} {v[0] * 100:g} cm / {math.degrees(v[1]):.0f} deg" for k, v in laws.items())
+    one = len({tuple(v) for v in laws.values()}) == 1
+    lines += [f"Seed perturbation law (position std per axis / rotation std per Euler angle): {law_text}"
+              + (" (one law for all splits)." if one else " (**the splits differ**: [perturbation] mixed = true)."), ""]
   for name, what in (("objects", "objects"), ("render", "renders"), ("label", "training grasps"),
-                     ("eval_label", "evaluation grasps")):
+                     ("eval_label", "validation and test grasps (balanced)")):
     rec = stages.get(name)
     if rec:
-      info = {k: v for k, v in rec.items() if k not in RECORD_KEYS}
+      info = {k: v for k, v in rec.items() if k not in RECORD_KEYS and k not in ("by_category", "mjx", "law")}
       lines.append(f"* {what}: " + ", ".join(f"{k} {_fmt(v, 3) if isinstance(v, float) else v}"
                                              for k, v in info.items()))
+  for name, what in (("label", "Training grasps"), ("eval_label", "Validation and test grasps")):
+    cats = stages.get(name, {}).get("by_category")
+    if cats:
+      lines += ["", f"{what} by category:", "", "| category | scenes | seeds | grasps | successes |",
+                "| --- | ---: | ---: | ---: | ---: |"]
+      lines += [f"| {c} | {r['scenes']} | {r['seeds']} | {r['grasps']:,} | {r['successes']:,} |"
+                for c, r in sorted(cats.items(), key=lambda kv: category_order(cats).index(kv[0]))]
   return lines + [""]

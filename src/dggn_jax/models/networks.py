@@ -190,20 +190,23 @@ class DGGN(nnx.Module):
     d = (out.depth - spec.near) / (spec.far - spec.near) - 0.5
     return jnp.stack([d, out.mask], axis=-1)
 
-  def predict(self, rgbd, view, action, projection=None, *, freeze_shape: bool = True) -> jax.Array:
+  def predict(self, rgbd, view, action, projection=None, *, freeze_shape: bool = True,
+              occupancy=None) -> jax.Array:
     """Success logits (B,) of actions (B, 6) in scenes seen as rgbd (B, H, W, 4) with view (B, 4, 4)
-    [and projection (B, 4, 4), which ``pregrasp="gripper"`` needs]."""
+    [and projection (B, 4, 4), which ``pregrasp="gripper"`` needs]. ``occupancy`` (B, R, R, R):
+    a grid to take the local view from instead of the predicted one (the oracle's true voxels)."""
     if self.shape is None:
       return self.outcome(rgbd, view, action, projection=projection)
     identity = self.shape.encode(rgbd[:, None], view[:, None])
-    occupancy = self.shape.decoder(identity)
+    if occupancy is None:
+      occupancy = self.shape.decoder(identity)
     if freeze_shape:  # stage 2 of the paper: the shape network is fixed
       identity, occupancy = jax.lax.stop_gradient(identity), jax.lax.stop_gradient(occupancy)
     return self.outcome(rgbd, view, action, identity, self.local_view(occupancy, action), projection)
 
-  def predict_grouped(self, rgbd, view, actions, projection=None) -> jax.Array:
+  def predict_grouped(self, rgbd, view, actions, projection=None, occupancy=None) -> jax.Array:
     """Logits (M, K) of K candidate actions (M, K, 6) per scene view rgbd (M, H, W, 4), view (M, 4, 4)
-    [, projection (M, 4, 4)].
+    [, projection (M, 4, 4)] [, occupancy (M, R, R, R): as for ``predict``].
 
     The same numbers as ``predict`` on the rows repeated K times, but the shape network runs once
     per view rather than once per candidate (what a planner scoring many poses needs).
@@ -215,7 +218,8 @@ class DGGN(nnx.Module):
     if self.shape is None:
       return self.outcome(rep(rgbd), rep(view), flat, projection=proj).reshape(m, k)
     identity = self.shape.encode(rgbd[:, None], view[:, None])
-    occupancy = self.shape.decoder(identity)
+    if occupancy is None:
+      occupancy = self.shape.decoder(identity)
     logits = self.outcome(rep(rgbd), rep(view), flat, rep(identity), self.local_view(rep(occupancy), flat), proj)
     return logits.reshape(m, k)
 

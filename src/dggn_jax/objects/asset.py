@@ -22,7 +22,7 @@ from dggn_jax.io import atomic_write_npz
 CATEGORIES = ("bottle", "bowl", "cup", "plate", "mug", "sugarbowl", "teapot")
 _CATEGORY_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")
 # Keys of a results-table row beside its categories (the overall figure; planning's counts and time).
-NOT_CATEGORIES = ("all", "searches", "mean_steps_to_success", "seconds")
+NOT_CATEGORIES = ("all", "searches", "successes", "mean_steps_to_success", "seconds", "spread")
 
 
 def check_category(name: str) -> str:

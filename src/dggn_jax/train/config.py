@@ -27,6 +27,9 @@ class TrainConfig:
   lambda_mask: float = 10.0  # paper's lambda_M (L2 on silhouette)
   train_elevations: tuple[float, ...] = (15.0, 45.0)  # the paper trains on these two only
   freeze_shape: bool = True  # stage 2 as in the paper; False fine-tunes jointly
+  # Outcome stage of the geometry-aware model: take the local view from the scene's true voxels
+  # instead of the predicted grid (the oracle row: the ceiling of the geometry pathway).
+  true_geometry: bool = False
   # Outcome stage: draw successes and failures equally often (training and validation). The
   # labels' natural success rate is low (measured 9-15 %); unbalanced batches teach a classifier
   # that says 'fail' to everything, which scores 50 % on the balanced evaluation sets.
@@ -60,6 +63,8 @@ class TrainConfig:
     if self.keep_best is not None and self.keep_best not in BEST_METRICS[self.stage]:
       raise ValueError(f"keep_best must be one of {sorted(BEST_METRICS[self.stage])} for the "
                        f"{self.stage} stage (or absent: the final state), got {self.keep_best!r}")
+    if self.true_geometry and self.stage != "outcome":
+      raise ValueError("true_geometry (the oracle's true voxels) applies to the outcome stage only")
     if self.time_budget_s is not None and not float(self.time_budget_s) > 0:
       raise ValueError(f"time_budget_s must be positive (or absent for no cap), got {self.time_budget_s}")
     if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):

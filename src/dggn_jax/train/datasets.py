@@ -1,7 +1,9 @@
 """Load a workdir's renders (``dggn render``) and grasp shards (``dggn label``) as StageData.
 
 Renders: ``WORKDIR/renders/<scene_id>.npz``; scenes and their splits: ``WORKDIR/scenes.json``;
-grasps: ``WORKDIR/labels/shard_<scene_id>.npz`` (schema in ``dggn_jax.data.schema``). Grasps whose
+training grasps: ``WORKDIR/labels/shard_<scene_id>.npz`` of the train scenes; validation grasps:
+the val scenes' balanced sets in ``WORKDIR/labels_eval/`` (built exactly like the test sets, so
+that model selection sees what the test will; schema in ``dggn_jax.data.schema``). Grasps whose
 simulation went invalid are dropped (their label means nothing); grasps that started in collision
 keep their failure label, as a real gripper would fail there too.
 """
@@ -73,7 +75,9 @@ def load_grasps(workdir: str | Path, scene_ids: list[str], balanced: bool = Fals
   for i, sid in enumerate(scene_ids):
     path = layout.shard_file(workdir, sid, balanced)
     if not path.exists():
-      raise FileNotFoundError(f"scene {sid} has no grasp labels at {path}; run `dggn label` first")
+      what = "balanced evaluation set" if balanced else "grasp labels"
+      how = "`dggn reproduce --stages eval_label` (or `dggn label --balanced`)" if balanced else "`dggn label`"
+      raise FileNotFoundError(f"scene {sid} has no {what} at {path}; run {how} first")
     with np.load(path) as z:
       keep = z["valid"].astype(bool)
       action.append(z["action"][keep])
@@ -81,6 +85,15 @@ def load_grasps(workdir: str | Path, scene_ids: list[str], balanced: bool = Fals
       scene.append(np.full(int(keep.sum()), i, np.int32))
   return Grasps(scene=jnp.asarray(np.concatenate(scene)), action=jnp.asarray(np.concatenate(action)),
                 label=jnp.asarray(np.concatenate(label).astype(np.float32)))
+
+
+def load_voxels(workdir: str | Path, scene_ids: list[str]) -> np.ndarray:
+  """(S, R, R, R) uint8 true voxel grids of the given scenes (from their renders)."""
+  out = []
+  for sid in scene_ids:
+    with np.load(_render_path(Path(workdir), sid)) as z:
+      out.append(np.asarray(z["voxels"], np.uint8))
+  return np.stack(out)
 
 
 def load_stage_data(workdir: str | Path, *, grasps: bool = True) -> StageData:
@@ -91,15 +104,19 @@ def load_stage_data(workdir: str | Path, *, grasps: bool = True) -> StageData:
   views, elevations = load_renders(workdir, ids)
   split = np.array([s.split for s in scenes])
   data = StageData(views=views, view_elevations=elevations, train_scenes=np.nonzero(split == "train")[0],
-                   val_scenes=np.nonzero(split == "val")[0])
+                   val_scenes=np.nonzero(split == "val")[0], voxels=load_voxels(workdir, ids))
   return add_grasps(data, workdir) if grasps else data
 
 
 def add_grasps(data: StageData, workdir: str | Path) -> StageData:
-  """``data`` (loaded without grasps) with the train and validation grasps of its scenes."""
-  ids = [s.scene_id for s in _train_val_scenes(Path(workdir))]
-  g = load_grasps(workdir, ids)
-  in_train = np.isin(np.asarray(g.scene), data.train_scenes)
-  pick = lambda m: Grasps(scene=g.scene[m], action=g.action[m], label=g.label[m])
-  data.train_grasps, data.val_grasps = pick(in_train), pick(~in_train)
+  """``data`` (loaded without grasps) with the train scenes' grasps (``W/labels``) and the val
+  scenes' balanced sets (``W/labels_eval``); ``scene`` indexes ``data.views``."""
+  scenes = _train_val_scenes(Path(workdir))
+  ids = [s.scene_id for s in scenes]
+  sets = []
+  for idx, balanced in ((data.train_scenes, False), (data.val_scenes, True)):
+    g = load_grasps(workdir, [ids[i] for i in idx], balanced=balanced)
+    sets.append(Grasps(scene=jnp.asarray(np.asarray(idx, np.int32)[np.asarray(g.scene)]), action=g.action,
+                       label=g.label))
+  data.train_grasps, data.val_grasps = sets
   return data

@@ -39,6 +39,7 @@ class StageData:
   val_scenes: np.ndarray
   train_grasps: steps.Grasps | None = None
   val_grasps: steps.Grasps | None = None
+  voxels: np.ndarray | None = None  # (S, R, R, R) true grids of the scenes (the oracle trains on them)
 
 
 class NonFiniteLoss(FloatingPointError):
@@ -76,10 +77,18 @@ def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int, view
   if grasps is None or grasps.label.shape[0] == 0:
     raise ValueError(f"no {split} grasps to {'train' if split == 'train' else 'validate'} the outcome network "
                      f"on: label the {split} scenes (`dggn label`), or the object set has no {split} objects")
-  balanced = cfg.balanced_batches
-  return (lambda key, d: steps.sample_outcome_batch(key, d["data"], d["grasps"], d["views"], batch, balanced),
-          {"data": data.views if views_data is None else views_data,
-           "grasps": jax.tree.map(jnp.asarray, grasps), "views": views})
+  # Validation grasps are the validation objects' balanced sets, built like the test sets: drawn
+  # uniformly, not reweighted.
+  balanced = cfg.balanced_batches and split == "train"
+  inputs = {"data": data.views if views_data is None else views_data,
+            "grasps": jax.tree.map(jnp.asarray, grasps), "views": views}
+  if cfg.true_geometry:
+    if data.voxels is None:
+      raise ValueError("true_geometry (the oracle) trains on the scenes' true voxels: load the stage data "
+                       "with its voxels")
+    inputs["voxels"] = jnp.asarray(data.voxels)
+  return (lambda key, d: steps.sample_outcome_batch(key, d["data"], d["grasps"], d["views"], batch, balanced,
+                                                    d.get("voxels")), inputs)
 
 
 # Keys that may change between a run and its resumption (a longer schedule, other logging).

@@ -91,8 +91,9 @@ def sample_shape_batch(key, data: SceneViews, scenes: jax.Array, views: jax.Arra
 
 
 def sample_outcome_batch(key, data: SceneViews, grasps: Grasps, views: jax.Array, batch: int,
-                         balanced: bool = False):
-  """An outcome batch: ``batch`` grasps, each seen from one random allowed view of its scene.
+                         balanced: bool = False, voxels: jax.Array | None = None):
+  """An outcome batch: ``batch`` grasps, each seen from one random allowed view of its scene
+  (with ``voxels`` (S, R, R, R), also each grasp's scene's true grid, under "voxels").
 
   ``balanced``: successes and failures are drawn with equal probability (each class uniformly
   within itself; a class that is absent leaves the other uniform), so the classifier is trained
@@ -110,9 +111,12 @@ def sample_outcome_batch(key, data: SceneViews, grasps: Grasps, views: jax.Array
     g = jax.random.randint(kg, (batch,), 0, n)
   s = grasps.scene[g]
   v = views[jax.random.randint(kv, (batch,), 0, views.shape[0])]
-  return {"rgbd": preprocess_rgbd(data.rgb[s, v], data.depth[s, v], data.near, data.far),
-          "view": data.view[s, v], "projection": data.projection[s, v], "action": grasps.action[g],
-          "label": grasps.label[g]}
+  out = {"rgbd": preprocess_rgbd(data.rgb[s, v], data.depth[s, v], data.near, data.far),
+         "view": data.view[s, v], "projection": data.projection[s, v], "action": grasps.action[g],
+         "label": grasps.label[g]}
+  if voxels is not None:
+    out["voxels"] = voxels[s].astype(jnp.float32)
+  return out
 
 
 def shape_loss(graphdef, params, batch, model_cfg: ModelConfig, cfg: TrainConfig):
@@ -137,8 +141,9 @@ def shape_loss(graphdef, params, batch, model_cfg: ModelConfig, cfg: TrainConfig
 
 def outcome_loss(graphdef, params, batch, model_cfg: ModelConfig, cfg: TrainConfig):
   """Binary cross-entropy of the success logit; also accuracy."""
+  extra = {"occupancy": batch["voxels"]} if cfg.true_geometry else {}
   logits = apply(graphdef, params, "predict", batch["rgbd"], batch["view"], batch["action"],
-                 batch.get("projection"), freeze_shape=cfg.freeze_shape)
+                 batch.get("projection"), freeze_shape=cfg.freeze_shape, **extra)
   loss = jnp.mean(optax.sigmoid_binary_cross_entropy(logits, batch["label"]))
   acc = jnp.mean((logits > 0) == (batch["label"] > 0.5))
   return loss, {"accuracy": acc}
