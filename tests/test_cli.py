@@ -96,3 +96,16 @@ def test_the_host_is_named_by_its_first_processor():
   assert line.endswith(f", {len(os.sched_getaffinity(0))} CPUs, {platform.machine()}")
   if versions.CPUINFO.exists():
     assert line.startswith(versions.cpu_summary(versions.CPUINFO.read_text()))
+
+
+def test_seeds_flag_becomes_the_recipes_seeds_and_refuses_nonsense(capsys):
+  import pytest
+  from dggn_jax import pipeline_cli
+  from dggn_jax.recipe import load_recipe
+  args = argparse.Namespace(set=["shape.steps=3"], seeds=4)
+  assert pipeline_cli._overrides(args) == ["shape.steps=3", "seeds=4"]
+  assert load_recipe("quickstart", pipeline_cli._overrides(args)).seeds == 4
+  assert pipeline_cli._overrides(argparse.Namespace(set=None, seeds=None)) == []
+  with pytest.raises(SystemExit):
+    cli.main(["reproduce", "--recipe", "quickstart", "--workdir", "w", "--seeds", "0"])
+  assert "--seeds: must be an integer >= 1, got '0'" in capsys.readouterr().err

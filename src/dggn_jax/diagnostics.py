@@ -8,7 +8,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-NAMES = {"baseline": "baseline CNN", "dggn": "DGGN"}
+# How the report names each outcome network (report.py reads them from here).
+NAMES = {"baseline": "baseline CNN", "dggn": "DGGN", "oracle": "DGGN, true voxels (oracle)"}
 OVERFIT_RISE = 1.25  # last val loss over the lowest one that counts as rising
 MIN_VAL_POINTS = 3
 

@@ -68,9 +68,10 @@ def grouped_logits(graphdef, params, observe, actions: np.ndarray, batch: int = 
   """Logits (M, K) of K actions for each of M observations, ``batch`` actions per network call.
 
   observe(rows (m,)) -> (rgbd (m, H, W, 4), view (m, 4, 4), projection (m, 4, 4)[, occupancy
-  (m, R, R, R)]) of those rows; actions: (M, K, 6). Calls of max(1, batch // K) observations, the last one padded (one compiled
-  shape), bound the memory: one call on all of a planning step's candidates (868 searches x 64 CEM
-  candidates, each with its own pre-grasp image) asked XLA for 44 GB on the H200 (2026-12-21).
+  (m, R, R, R)]) of those rows; actions: (M, K, 6). Calls of max(1, batch // K) observations, the
+  last one padded (one compiled shape), bound the memory: one call on all of a planning step's
+  candidates (868 searches x 64 CEM candidates, each with its own pre-grasp image) asked XLA for
+  tens of GB.
   """
   m_total, k = actions.shape[:2]
   m = call_rows(m_total, k, batch)

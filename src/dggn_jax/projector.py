@@ -217,8 +217,7 @@ def _forward(cfg: _Static, occupancy, view, projection) -> _March:
   origin, dirs, depths, far = _rays(cfg, view, projection)
   if cfg.impl == "pallas":
     from dggn_jax import projector_pallas  # GPU kernel, imported on demand
-    # Pixel tiles (image_width): H100 forward 3.65 vs 3.84 ms with grid corners, 3.34 vs 3.33 ms with
-    # the default packed table (sweep of 2026-12-21, benchmarks/results/projector_h100.json).
+    # Pixel tiles (image_width) measured no slower than row tiles (benchmarks/results/projector_h100.json).
     return projector_pallas.march(occupancy, cfg.grid, origin, dirs, depths, far,
                                   image_width=cfg.width)
   return _march_xla(_pad_flat(occupancy), cfg.grid.resolution, cfg.grid, origin, dirs, depths, far)
@@ -243,7 +242,7 @@ def _mask_and_depths_bwd(cfg, res, cts):
   g_blend = g_blend * (depths[blend_arg] - far)
   # One scatter for both: the rays twice, at their arg-max and at their arg-min samples.
   scatter = _scatter_one_sample
-  if cfg.impl == "pallas":  # atomic adds: 9.0 vs 15.4 ms forward+backward on the H100 (B=256 x 4)
+  if cfg.impl == "pallas":  # atomic adds beat XLA's scatter here (benchmarks/results/projector_h100.json)
     from dggn_jax import projector_pallas
     scatter = projector_pallas.scatter_one_sample
   g_occ = scatter(cfg.grid.resolution, cfg.grid, origin, jnp.concatenate([dirs, dirs]), depths,

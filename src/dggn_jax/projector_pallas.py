@@ -64,9 +64,8 @@ DEFAULT_BLOCK_RAYS = 256
 DEFAULT_NUM_WARPS = 4
 DEFAULT_TILE_WIDTH = 8
 CORNERS = ("grid", "packed", "packed_vec")
-# "packed" beats "grid" for the global forward at B=256 x 4 views on an H100 (bench_projector.py
-# sweep, 2026-12-22, benchmarks/results/projector_h100.json: 3.16-3.45 vs 3.44-3.85 ms exact,
-# 2.74-3.02 vs 2.98-3.32 ms fast); same bits.
+# "packed" beats "grid" for the global forward at B=256 x 4 views (bench_projector.py sweep,
+# benchmarks/results/projector_h100.json); same bits.
 DEFAULT_CORNERS = "packed"
 ARITHS = ("exact", "fast")
 # "fast" (u = a + d b per sample, no index clipping): 2.74-3.02 ms against "exact" 3.16-3.45 ms in

@@ -104,9 +104,7 @@ class PlanSection:
   # The simulator that executes the planners' poses: "" = [eval_label]'s backend (the trial that
   # labelled the evaluation sets), or "mujoco" / "mjx" / "warp"; it runs with [eval_label]'s
   # batch_size and processes. Planning simulates a few hundred poses per step, one step at a time,
-  # where C MuJoCo on the CPU cores can beat a GPU backend's fixed-length phases (vr101, simulation
-  # per planner: MJX-Warp on an H100 14-26 s; C MuJoCo on an H200 host's 16 cores 2-4 s, after a
-  # 13 s worker-pool start that overlaps the scoring network's compile).
+  # where C MuJoCo on the CPU cores can beat a GPU backend's fixed-length phases (docs/performance.md).
   backend: str = ""
 
 

@@ -28,7 +28,7 @@ from dggn_jax.versions import host_line, versions_line
 PAPER = {"outcome": {"baseline": {15: 71.42, 45: 71.32, 30: 69.50, 60: 70.18},
                      "dggn": {15: 76.55, 45: 77.25, 30: 75.27, 60: 75.76}},
          "planning": {"baseline": 55.85, "dggn": 61.46}}
-NAMES = {"baseline": "baseline CNN", "dggn": "DGGN", "oracle": "DGGN, true voxels (oracle)"}
+NAMES = diagnostics.NAMES
 MIN_SEARCHES_FOR_RELATIVE = 100  # fewer searches: a relative improvement is noise, not printed
 
 

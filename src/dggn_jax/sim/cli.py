@@ -118,7 +118,7 @@ def run(args) -> int:
                  oversample=args.oversample, oversample_round=min(args.oversample_round, args.oversample),
                  batch_size=args.batch_size, backend=args.backend,
                  pos_std=args.pos_std, rot_std=math.radians(args.rot_std_deg),
-                 processes=args.processes)
+                 processes=args.processes, verify_seeds=not args.no_verify_seeds)
   out = args.out or (layout.labels_dir(args.workdir, args.balanced) if args.workdir else None)
   if out is None:
     raise ValueError("give --out DIR (or --workdir W, which writes to W/labels)")
@@ -174,5 +174,8 @@ def register(subparsers) -> None:
                  help="the hand, over the standard 8 cm Franka-like one: GripperSpec fields, e.g. "
                  "--gripper max_opening=0.1 finger_force=60 (recorded in every shard; a recipe's "
                  "[gripper] section does the same for dggn reproduce)")
+  p.add_argument("--no-verify-seeds", action="store_true",
+                 help="keep antipodal seeds without running them first (by default a seed is kept only if its "
+                 "unperturbed grasp succeeds in the C MuJoCo trial, as a human demonstration does)")
   p.add_argument("--quiet", action="store_true", help="no progress bar")
   p.set_defaults(func=run)

@@ -43,8 +43,8 @@ Scene = tuple[str, ObjectAsset, ObjectPose]
 MJX_ROW = 128  # grasps per row of a multi-scene MJX batch (one scene per row)
 POOL_MIN_SCENES = 8  # fewer scenes are prepared in-process: a spawn pool's start-up costs seconds
 # MJX: a structure group is simulated (and its shards written) in chunks of scenes of about this
-# many full calls, so a killed job loses at most a chunk in flight, not a whole group (58 scenes
-# of vr101 took 6 minutes on an H100). All chunks of a group share its one compiled program.
+# many full calls, so a killed job loses at most a chunk in flight, not a whole group (a group can
+# take minutes). All chunks of a group share its one compiled program.
 CHUNK_CALLS = 4
 
 
@@ -517,8 +517,8 @@ def _warmed_up_ahead(groups: list[list[int]], prepared: list, assets: list, batc
   warm_up``: its model's kernels loaded, the programs its labelling starts with compiled)}, on
   ``threads`` threads: while the first group's warm-up still waits for MuJoCo Warp's kernels, and
   before any group labels (a program compiling beside a labelling would put work on the GPU during
-  its Warp graph captures). Without it each group compiled its programs when it came (vr101 on an
-  H100: 23-40 s of a label stage's compile, the GPU idle)."""
+  its Warp graph captures). Without it each group compiled its programs when it came, the GPU
+  idle meanwhile."""
   import threading
   from dggn_jax.sim.warp import WarpGroupLabeller
   todo, lock, done, failed = list(enumerate(groups)), threading.Lock(), {}, []

@@ -115,7 +115,7 @@ def make_mjx_trial(tm: TrialModel, merged: bool = True) -> MjxTrial:
 
   ``merged``: round every hull's sizes up (``collide.rounded_hulls``) and collide all pieces of
   equal hull shapes in one call per collision function (``dggn_jax.sim.collide``: the same
-  contacts as MJX's driver; measured, half the compile time, the same steady rate on an H100,
+  contacts as MJX's driver; measured, half the compile time, the same steady rate on a GPU,
   1.8x slower steady on CPU); False keeps MJX's per-mesh collision calls.
   """
   m = tm.mj_model

@@ -78,10 +78,9 @@ def quiet_warp() -> None:
 
 # MJX-Warp's CUDA-graph mode on a GPU. mujoco-mjx's default there, WARP, captures a graph for every
 # new set of buffer addresses of an FFI call, and a graph keeps what MuJoCo Warp allocates inside it:
-# over a phase's scan of steps that ran an H100 out of memory ("Failed to allocate 201326592 bytes",
-# batch 8192; 37748736 at batch 2048) with ~10 GB of the card in use. WARP_STAGED copies the
-# buffers into fixed staging buffers and replays one graph: 14.7K-35K grasps/s on the same card
-# (2026-12-22, benchmarks/results/label_warp_h100.json); NONE (no graphs) ran at 4.4K-6.1K.
+# over a phase's scan of steps that runs a card out of memory. WARP_STAGED copies the buffers into
+# fixed staging buffers and replays one graph, several times faster than NONE (no graphs;
+# benchmarks/results/label_warp_h100.json).
 GPU_GRAPH_MODE = "WARP_STAGED"
 GRAPH_MODE_ENV = "DGGN_WARP_GRAPH_MODE"
 
@@ -108,9 +107,8 @@ def release_warp_graphs() -> int:
   how many calls held some. In ``WARP_STAGED`` mode every FFI call site of every compiled phase
   program keeps, for the life of the process, its graph and a staging copy of each buffer it was
   called with (Warp's own note: "we should have a way of freeing this"): at batch 16384 a few GB
-  per program, so labelling object after object (a program per object, phase and batch size) ran
-  an H100 out of memory on the sixth object ("Failed to allocate 2013265920 bytes", 2026-12-22;
-  the same object alone labelled fine). A call whose graph was freed captures a new one the next
+  per program, so labelling object after object (a program per object, phase and batch size) runs
+  a card out of memory after a few objects. A call whose graph was freed captures a new one the next
   time it runs. Call it when a labeller is done (``WarpLabeller.close``); a no-op where nothing was
   captured (Warp's CPU device, graph mode NONE). Graph mode JAX is left alone: there XLA's command
   buffers own the graphs, and the kept capture only keeps their kernels' modules loaded."""
@@ -472,8 +470,7 @@ class WarpLabeller:
     in a thread) and meanwhile the programs a labelling of ``grasps`` grasps (default: a full
     batch) starts with: the placement at every size it runs (``sizes_for``), the close and lift
     at the size the grasps first run at. On a bare GPU machine that is the larger part of a first
-    call (kernels loaded one by one as launched: 99.5 s of the vr101 label stage's 150 s on an
-    H100, 2026-12-22). ``dggn label`` does it in a thread while the seeds are sampled. Nothing
+    call (kernels loaded one by one as launched; docs/performance.md). ``dggn label`` does it in a thread while the seeds are sampled. Nothing
     runs; returns the seconds it took (``kernels``: what the kernel compile did)."""
     import threading
     t0 = time.perf_counter()

@@ -1,9 +1,9 @@
 """MuJoCo Warp's kernels for a trial model, compiled side by side before its first step needs them.
 
 A first MJX-Warp step on a bare GPU machine compiles MuJoCo Warp's kernels one after another, each
-as it is first launched: in the vr101 label stage on an H100 (2026-12-22) 50 modules took 116 s
-in all, the convex collision kernel alone 51 s, with one core busy and fifteen idle. With them
-compiled this way from the render stage on, the label stage took 101.9 s instead of 164.5 s.
+as it is first launched, with one core busy and the others idle; the convex collision kernel alone
+takes tens of seconds. Compiled this way from the render stage on, the label stage of a bare machine
+is about a third shorter (docs/performance.md).
 ``compile_kernels`` runs the trial's ``forward`` and ``step`` once on MuJoCo Warp's own Model and
 Data of the trial model (built as MJX builds them) with every launch recorded instead of run
 (``_recorded``: Warp's ``launch`` asks the kernel's module to load, is answered nothing, and
@@ -129,10 +129,9 @@ _LOADS_LOCK = threading.Lock()
 _PENDING: set = set()  # Futures of compile_kernels calls still recording (not yet in _LOADS)
 # Compiles at a time. Warp generates each module's code under one process-wide lock and only the
 # NVRTC compile after it runs side by side, and the convex collision kernel's compile is the long
-# pole (51 s alone on the H100's host; the other 49 modules 65 s in all): three threads beside it
-# should finish the rest within it (four is not measured yet). Sixteen, beside the rendering's 16
-# processes on 16 cores, stretched that kernel to 77 s and the render stage from ~20 to 34 s (vr101,
-# 2026-12-22).
+# pole (about as long as all the other modules together): three threads beside it finish the rest
+# within it. Sixteen, beside the rendering's processes on every core, stretched both that kernel and
+# the render stage (docs/performance.md).
 COMPILE_THREADS = 4
 _SLOTS = threading.BoundedSemaphore(max(1, min(COMPILE_THREADS, os.cpu_count() or 1)))
 

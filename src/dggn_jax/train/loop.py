@@ -60,8 +60,8 @@ def make_sampler(data: StageData, cfg: TrainConfig, split: str, batch: int, view
 
   The scene, view and grasp arrays are the sampler's inputs (pass them to the jitted step as an
   argument), not constants it closes over: closed over, XLA embeds them in the program and, on the
-  GPU, constant-folds the balanced draw's cumulative sum over every grasp (a folding alarm of 1-2 s
-  per pass at vr101's 120K grasps, 2026-12-21 on the H200) and a new dataset means a new program.
+  GPU, constant-folds the balanced draw's cumulative sum over every grasp (seconds per pass at
+  paper scale) and a new dataset means a new program.
   """
   views = _allowed_views(data, cfg)
   if cfg.stage == "shape":
@@ -174,8 +174,8 @@ def precompile_stage(model_cfg: ModelConfig, cfg: TrainConfig, data: StageData) 
   """Compile the programs ``train_stage`` will run for this stage (train step, validation sampler,
   evaluation) from shapes alone, into JAX's persistent compilation cache, without running them or
   placing any data on the device (the training inputs' few small index arrays aside): the stage
-  then loads them instead of compiling (on an H100 the DGGN outcome stage compiled for 28 s of its
-  50 s budget). Only useful with the persistent cache on (``jax_compilation_cache_dir``).
+  then loads them instead of compiling (an outcome stage's cold compile is tens of seconds on a
+  GPU, out of a training budget of a minute). Only useful with the persistent cache on (``jax_compilation_cache_dir``).
 
   The shapes carry the shardings ``train_stage`` gives the real arrays (the state and the inputs
   replicated over the data mesh, the keys uncommitted): they are part of the program. Returns
