@@ -6,12 +6,16 @@ import contextlib
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 TEMP_PREFIX, TEMP_SUFFIX = ".", ".tmp"  # a writer's temporary file beside PATH: .NAME.XXXX.tmp
 TEMP_GLOB = f"{TEMP_PREFIX}*{TEMP_SUFFIX}"  # what a killed writer may leave behind
+# What np.load and reading an array raise on a truncated or bit-flipped .npz (a bad CRC is a BadZipFile).
+NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError)
 
 
 @contextlib.contextmanager
@@ -55,3 +59,16 @@ def read_json(path: str | os.PathLike):
     return json.loads(path.read_text())
   except json.JSONDecodeError as e:
     raise ValueError(f"{path} is not valid JSON ({e}); delete it and re-run the stage that writes it") from e
+
+
+def read_npz(path: str | os.PathLike, keys, fix: str) -> dict[str, np.ndarray]:
+  """The arrays ``keys`` (None: all it holds) of the .npz at ``path``, each read whole (which checks
+  its CRC); a ValueError naming the file and ``fix`` (what to do) where it is unreadable."""
+  path = Path(path)
+  if not path.exists():
+    raise FileNotFoundError(f"{path} does not exist; {fix}")
+  try:
+    with np.load(path, allow_pickle=False) as z:
+      return {k: z[k] for k in (z.files if keys is None else keys)}
+  except NPZ_ERRORS as e:
+    raise ValueError(f"{path} is unreadable ({type(e).__name__}: {e}); {fix}") from e

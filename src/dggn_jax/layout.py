@@ -12,6 +12,7 @@
     W/xla_cache/                  the compile cache
     W/recipe.json                 the recipe the folder was made with
     W/stages.json                 each pipeline stage's wall time
+    W/.dggn.lock                  held by the pipeline process at work here (``dggn_jax.workdir_lock``)
 
 Every reader and writer of a workdir asks here for its paths; tests spell the names out themselves.
 """
@@ -33,6 +34,7 @@ REPORT = "report"
 XLA_CACHE = "xla_cache"
 RECIPE = "recipe.json"
 STAGES = "stages.json"
+LOCK = ".dggn.lock"  # hidden, and not in DATA_ENTRIES: a variant copying a workdir takes no lock with it
 CHECKPOINTS = "checkpoints"  # inside a training run's folder
 BEST = "best"  # inside a training run's folder: the parameters of its best validation pass
 
@@ -41,7 +43,7 @@ BEST = "best"  # inside a training run's folder: the parameters of its best vali
 # by the caller (e.g. ``run_entry("dggn", "shape")``).
 DATA_ENTRIES = (OBJECTS, RENDERS, LABELS, LABELS_EVAL, SCENES, RECIPE, XLA_CACHE)
 # Everything a run writes at the top level.
-ENTRIES = frozenset({*DATA_ENTRIES, TRAIN, RESULTS, REPORT, STAGES})
+ENTRIES = frozenset({*DATA_ENTRIES, TRAIN, RESULTS, REPORT, STAGES, LOCK})
 
 
 def objects_dir(workdir) -> Path:
@@ -128,3 +130,7 @@ def recipe_file(workdir) -> Path:
 
 def stages_file(workdir) -> Path:
   return Path(workdir) / STAGES
+
+
+def lock_file(workdir) -> Path:
+  return Path(workdir) / LOCK

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dggn_jax import compile_clock, layout, versions
+from dggn_jax import compile_clock, layout, versions, workdir_lock
 from dggn_jax.io import atomic_write_json, read_json
 from dggn_jax.recipe import Recipe
 
@@ -102,7 +102,11 @@ class Pipeline:
     if "warp" in [recipe.label_job(w).backend for w in ("label", "eval_label")] + [recipe.plan.backend]:
       from dggn_jax.sim.warp import leave_gpu_memory_to_warp
       leave_gpu_memory_to_warp()  # before anything starts JAX's GPU backend
-    self.workdir.mkdir(parents=True, exist_ok=True)
+    self._check_objects_path()
+    workdir_lock.make_workdir(self.workdir)
+    if not layout.recipe_file(self.workdir).exists():
+      self._check_foreign_entries()  # before the lock file: a refused folder is left as it was
+    self._hold = workdir_lock.hold(self.workdir, owner=self)  # before the first write, till close()
     self._stage_data = None
     self._test_data = None
     self._params: dict = {}  # (model, stage) -> restored params; dropped when that stage trains
@@ -119,7 +123,23 @@ class Pipeline:
     self._executor = None  # (plan's simulator, its scenes): made by evaluate or plan (_plan_executor)
     self._lock = threading.Lock()  # stages.json and the shared data, with a stage in a thread
     self._stop = threading.Event()  # asks a stage training in a thread to checkpoint and stop
-    self._check_recipe()
+    try:
+      self._check_recipe()
+    except BaseException:
+      self.close()  # refused: another run may have this workdir at once
+      raise
+
+  def close(self) -> None:
+    """Lets another process run in the workdir (also done when this object is collected)."""
+    self._hold.release()
+
+  def _check_objects_path(self) -> None:
+    """``[objects] path`` names an object set: checked before anything is written."""
+    path = self.recipe.objects.path
+    if path and not (Path(path) / "manifest.json").is_file():
+      what = "does not exist" if not Path(path).exists() else "is not an object set (no manifest.json)"
+      raise FileNotFoundError(f"[objects] path {path} {what}; give the directory of a set made with "
+                              "`dggn objects generate` or `dggn objects import`, or drop path to use [objects] set")
 
   # ------------------------------------------------------------------------------------------------
   def _check_recipe(self) -> None:
@@ -146,7 +166,7 @@ class Pipeline:
     if foreign:
       shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5 else "")
       raise ValueError(f"{self.workdir} is not a dggn workdir (no recipe.json) and holds other files "
-                       f"({shown}); the stages would write {', '.join(sorted(layout.ENTRIES - {layout.XLA_CACHE}))} "
+                       f"({shown}); the stages would write {', '.join(sorted(layout.ENTRIES - {layout.XLA_CACHE, layout.LOCK}))} "
                        "there. Use a new or empty --workdir")
 
   def _record(self, stage: str, seconds: float, info: dict, completed: bool = True) -> None:
@@ -708,15 +728,12 @@ class Pipeline:
     return self._precompiled
 
   def view_angles(self, scene_id: str) -> np.ndarray:
-    with np.load(layout.render_file(self.workdir, scene_id)) as z:
-      return np.asarray(z["angles"], np.float64)
+    from dggn_jax.render_cli import read_render
+    return np.asarray(read_render(layout.render_file(self.workdir, scene_id), ("angles",))["angles"], np.float64)
 
   def voxels(self, scene_ids) -> np.ndarray:
-    out = []
-    for sid in scene_ids:
-      with np.load(layout.render_file(self.workdir, sid)) as z:
-        out.append(z["voxels"])
-    return np.stack(out)
+    from dggn_jax.train.datasets import load_voxels
+    return load_voxels(self.workdir, scene_ids)
 
   def _fingerprint(self, section: str) -> dict:
     from dggn_jax.data.shards import shard_files
@@ -910,4 +927,8 @@ def _take_scenes(views, idx):
 
 
 def run(recipe: Recipe, workdir, stages=STAGES, progress: bool = True) -> dict:
-  return Pipeline(recipe, workdir, progress).run(stages)
+  pipe = Pipeline(recipe, workdir, progress)
+  try:
+    return pipe.run(stages)
+  finally:
+    pipe.close()

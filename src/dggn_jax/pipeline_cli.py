@@ -50,16 +50,17 @@ def _run(recipe_name, workdir, stages, progress=True, overrides=(), compile_cach
   t0 = time.perf_counter()
   # Pipeline first: it checks the workdir, and a recipe that uses MuJoCo Warp has it turn JAX's GPU
   # preallocation off, which only works before overlap_modes (or anything) starts JAX's backends
-  pipe = Pipeline(recipe, workdir, progress=progress)
-  pipe.overlap, pipe.ahead = overlap_modes(recipe, overlap)
-  if compile_cache:
-    enable_compile_cache(layout.cache_dir(workdir))
+  pipe = Pipeline(recipe, workdir, progress=progress)  # holds the workdir's lock until close()
   # `timeout` or a scheduler's SIGTERM: the stage in flight records its time before the exit
   previous = signal.signal(signal.SIGTERM, _terminated)
   try:
+    pipe.overlap, pipe.ahead = overlap_modes(recipe, overlap)
+    if compile_cache:
+      enable_compile_cache(layout.cache_dir(workdir))
     times = pipe.run(stages)
   finally:
     signal.signal(signal.SIGTERM, previous)
+    pipe.close()
   total = time.perf_counter() - t0
   print("\nstage times: " + ", ".join(f"{k} {v:.0f} s" for k, v in times.items()) + f"; total {total:.0f} s")
   report = layout.report_file(workdir)

@@ -13,8 +13,9 @@ Writes ``WORKDIR/scenes.json`` (sampled once; a re-run reuses it) and one
   sub-samples), voxels uint8: GT occupancy, 1 where at least a quarter of the cell is inside
   (``voxelize.GT_OCCUPIED_FRACTION``), grid_lower/grid_upper float64 (3,), and JSON (uint8 bytes) of the scene record and the rig.
 
-Finished scenes are skipped, so an interrupted run resumes. ``--views train`` keeps the paper's two
-training elevations (15 and 45 degrees, Sec. IV-A). Each scene's cameras are drawn from a generator
+Finished scenes are skipped, so an interrupted run resumes; a render that is unreadable (truncated,
+bit-flipped) or has non-finite depth, view or projection is rendered again. ``--views train`` keeps
+the paper's two training elevations (15 and 45 degrees, Sec. IV-A). Each scene's cameras are drawn from a generator
 seeded by (seed, crc32(scene id)), so a scene renders the same whichever worker takes it.
 """
 
@@ -25,6 +26,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import sys
 import time
 import zlib
 from pathlib import Path
@@ -34,6 +36,9 @@ import numpy as np
 from dggn_jax import layout
 
 TRAIN_ELEVATIONS_DEG = (15.0, 45.0)
+FINITE_KEYS = ("depth", "view", "projection")  # a render's arrays whose non-finite values no stage can use
+RERENDER = ("rerun the render stage (`dggn reproduce --recipe R --workdir W --stages render`, or `dggn "
+            "render`), which renders it again")
 BACKENDS = ("mujoco", "mjx")  # ray casters: C MuJoCo (CPU processes), mujoco.mjx.ray (JAX)
 
 _WORKER_SETS: dict = {}
@@ -62,6 +67,15 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
+  from dggn_jax import workdir_lock
+  hold = workdir_lock.hold(workdir_lock.make_workdir(args.out))  # not beside a pipeline run in it
+  try:
+    return _main(args)
+  finally:
+    hold.release()
+
+
+def _main(args) -> int:
   rig = None
   if args.image_size is not None:
     from dggn_jax.rig import DEFAULT_RIG
@@ -132,6 +146,30 @@ def render_scene_arrays(scene, asset, *, rig, grid, seed: int, views: str = "all
   return out
 
 
+def read_render(path, keys=None) -> dict[str, np.ndarray]:
+  """The arrays ``keys`` (default: all) of the render at ``path``; a ValueError naming the file and
+  the fix where it is unreadable or its depth, view or projection is not finite (NaN depth trains
+  to a NaN loss and evaluates to chance without an error)."""
+  from dggn_jax.io import read_npz
+  arrays = read_npz(path, keys, RERENDER)
+  bad = [k for k in FINITE_KEYS if k in arrays and not np.isfinite(arrays[k]).all()]
+  if bad:
+    raise ValueError(f"{path} has non-finite values in {' and '.join(bad)}; {RERENDER}")
+  return arrays
+
+
+def _broken_renders(paths) -> dict[Path, str]:
+  """Of the existing renders ``paths``, those that ``read_render`` refuses, with why: the render
+  stage renders them again (reading every array: 0.3 s for the quickstart's 42 scenes of 64 px)."""
+  broken = {}
+  for path in paths:
+    try:
+      read_render(path)
+    except ValueError as e:
+      broken[path] = str(e).split("; ")[0]
+  return broken
+
+
 def _render_task(task) -> tuple[str, int, float]:
   """Worker: render one scene to its npz. task = (objects_dir, scene dict, out path, seed, views,
   backend, rig dict, grid dict). Returns (scene_id, images, seconds)."""
@@ -193,14 +231,17 @@ def render_workdir(objects_dir, workdir, *, scenes_per_object: int = 2, seed: in
   object_set = _load_set(objects_dir) if object_set is None else object_set
   all_scenes = _scenes_for(workdir, object_set, objects_dir, scenes_per_object, seed, grid)
   out_dir = layout.renders_dir(workdir)
-  done = sorted(out_dir.glob("*.npz"))
+  done = [p for p in (layout.render_file(workdir, s.scene_id) for s in all_scenes) if p.exists()]
+  broken = _broken_renders(done)
+  for path, why in broken.items():
+    print(f"render: rendering {path.name} again: {why}", file=sys.stderr, flush=True)
+  done = [p for p in done if p not in broken]
   if done:  # a resumed run must not mix two rigs in one workdir
-    with np.load(done[0]) as z:
-      earlier = json.loads(bytes(z["rig"]).decode())
+    earlier = json.loads(bytes(read_render(done[0], ("rig",))["rig"]).decode())
     if earlier != json.loads(json.dumps(rig.to_dict())):
       raise ValueError(f"{done[0]} was rendered with another camera rig ({earlier['height']}x"
                        f"{earlier['width']} px, ...); render into a new workdir or delete {out_dir}")
-  todo = [s for s in all_scenes if not layout.render_file(workdir, s.scene_id).exists()]
+  todo = [s for s in all_scenes if layout.render_file(workdir, s.scene_id) not in done]
   tasks = [(str(objects_dir), s.to_dict(), str(layout.render_file(workdir, s.scene_id)), int(seed), views,
             backend, rig.to_dict(), grid.to_dict()) for s in todo]
   _WORKER_SETS[str(objects_dir)] = object_set  # the in-process path (workers == 1) reuses it
@@ -223,6 +264,7 @@ def render_workdir(objects_dir, workdir, *, scenes_per_object: int = 2, seed: in
   bar.close()
   dt = time.perf_counter() - t0
   return {"scenes": len(all_scenes), "rendered": len(tasks), "skipped": len(all_scenes) - len(tasks),
+          **({"rendered_again": sorted(p.stem for p in broken)} if broken else {}),
           "images": images, "seconds": round(dt, 3),
           "images_per_s": round(images / dt, 1) if images and dt > 0 else None,
           "workers": workers, "backend": backend, "views": views}

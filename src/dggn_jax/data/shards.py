@@ -10,7 +10,7 @@ from typing import Iterator
 import numpy as np
 
 from dggn_jax.data.schema import GRASP_FIELDS, SHARD_GLOB, validate
-from dggn_jax.io import atomic_write_npz
+from dggn_jax.io import NPZ_ERRORS, atomic_write_npz
 
 
 def write_shard(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
@@ -29,8 +29,10 @@ def _load(path: str | os.PathLike, arrays: bool) -> tuple[dict[str, np.ndarray] 
     with np.load(path, allow_pickle=False) as z:
       meta = json.loads(bytes(z["metadata"]).decode())
       return ({k: z[k] for k in z.files if k != "metadata"} if arrays else None), meta
-  except (KeyError, ValueError, OSError, EOFError) as e:
-    raise ValueError(f"{path} is not a readable grasp shard: {e}") from e
+  except NPZ_ERRORS as e:  # label_scenes relabels a shard that raises this
+    raise ValueError(f"{path} is not a readable grasp shard ({type(e).__name__}: {e}); rerun the stage "
+                     "that labelled it (`dggn reproduce ... --stages label` or `eval_label`), which "
+                     "labels an unreadable shard again") from e
 
 
 def read_shard(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:

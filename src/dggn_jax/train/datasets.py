@@ -16,6 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from dggn_jax import geometry, layout
+from dggn_jax.io import read_npz
+from dggn_jax.render_cli import read_render
 from dggn_jax.scenes import load_scenes
 from dggn_jax.train.loop import StageData
 from dggn_jax.train.steps import Grasps, SceneViews
@@ -40,10 +42,10 @@ def load_renders(workdir: str | Path, scene_ids: list[str]) -> tuple[SceneViews,
   elevations = None
   for sid in scene_ids:
     path = _render_path(workdir, sid)
-    with np.load(path) as z:
-      for k in arrays:
-        arrays[k].append(z[k])
-      el = z["angles"][:, 1]
+    z = read_render(path, (*arrays, "angles"))
+    for k in arrays:
+      arrays[k].append(z[k])
+    el = z["angles"][:, 1]
     if elevations is None:
       elevations = el
     elif not np.array_equal(el, elevations):
@@ -64,8 +66,7 @@ def render_size(workdir: str | Path) -> int:
   scenes = _train_val_scenes(workdir)
   if not scenes:
     raise ValueError(f"no train or val scenes in {layout.scenes_file(workdir)}")
-  with np.load(_render_path(workdir, scenes[0].scene_id)) as z:
-    return int(z["rgb"].shape[1])  # (V, H, W, 3), square
+  return int(read_render(_render_path(workdir, scenes[0].scene_id), ("rgb",))["rgb"].shape[1])  # (V, H, W, 3)
 
 
 def load_grasps(workdir: str | Path, scene_ids: list[str], balanced: bool = False) -> Grasps:
@@ -78,21 +79,26 @@ def load_grasps(workdir: str | Path, scene_ids: list[str], balanced: bool = Fals
       what = "balanced evaluation set" if balanced else "grasp labels"
       how = "`dggn reproduce --stages eval_label` (or `dggn label --balanced`)" if balanced else "`dggn label`"
       raise FileNotFoundError(f"scene {sid} has no {what} at {path}; run {how} first")
-    with np.load(path) as z:
-      keep = z["valid"].astype(bool)
-      action.append(z["action"][keep])
-      label.append(z["label"][keep])
-      scene.append(np.full(int(keep.sum()), i, np.int32))
+    z = read_npz(path, ("valid", "action", "label"), _relabel_fix(balanced))
+    keep = z["valid"].astype(bool)
+    action.append(z["action"][keep])
+    label.append(z["label"][keep])
+    scene.append(np.full(int(keep.sum()), i, np.int32))
   return Grasps(scene=jnp.asarray(np.concatenate(scene)), action=jnp.asarray(np.concatenate(action)),
                 label=jnp.asarray(np.concatenate(label).astype(np.float32)))
+
+
+def _relabel_fix(balanced: bool) -> str:
+  """What to do about an unreadable shard: its label stage relabels it (``label_scenes``)."""
+  stage = "eval_label" if balanced else "label"
+  return f"rerun the {stage} stage (`dggn reproduce --recipe R --workdir W --stages {stage}`), which labels it again"
 
 
 def load_voxels(workdir: str | Path, scene_ids: list[str]) -> np.ndarray:
   """(S, R, R, R) uint8 true voxel grids of the given scenes (from their renders)."""
   out = []
   for sid in scene_ids:
-    with np.load(_render_path(Path(workdir), sid)) as z:
-      out.append(np.asarray(z["voxels"], np.uint8))
+    out.append(np.asarray(read_render(_render_path(Path(workdir), sid), ("voxels",))["voxels"], np.uint8))
   return np.stack(out)
 
 
