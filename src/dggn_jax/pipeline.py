@@ -71,9 +71,8 @@ def overlap_modes(recipe: Recipe, choice: str) -> tuple[bool, bool]:
   C MuJoCo labelling, initialises the networks in another. on: both; off: neither; auto: ``ahead``
   wherever JAX has an accelerator, ``beside`` where it pays too (``overlap_pays``: C MuJoCo labels).
   On a CPU the threads would take the training's cores. Nothing ahead runs beside a stage's own
-  compile or GPU labelling: on a bare H100 with MuJoCo Warp labels (vr101, 2026-12-22) the
-  initialisers beside train_shape's start cost it 600 of 7,400 steps, and the scoring programs
-  compiling beside train_dggn's start stretched its own compile from 28 to 77 s."""
+  compile or GPU labelling: measured, both cost the stage beside them more than they saved
+  (docs/performance.md, "Compiling ahead")."""
   if choice not in ("auto", "on", "off"):
     raise ValueError(f"overlap must be auto, on or off, got {choice!r}")
   if choice != "auto":
@@ -250,8 +249,8 @@ class Pipeline:
   def _refuse_overlap_with_warp(self, order: list[str]) -> None:
     """Overlap trains on the GPU while the labelling runs; with MuJoCo Warp labels on that GPU the
     two cannot share it: Warp captures CUDA graphs on the stream XLA gives it, which is the one
-    the training thread launches on, and a launch during a capture fails (measured on an H100,
-    2026-12-22: CUDA_ERROR_STREAM_CAPTURE_UNSUPPORTED in train_shape, then in the label stage)."""
+    the training thread launches on, and a launch during a capture fails
+    (CUDA_ERROR_STREAM_CAPTURE_UNSUPPORTED in train_shape, then in the label stage)."""
     warp = [w for w in BESIDE_SHAPE if w in order and self.recipe.label_job(w).backend == "warp"]
     if not warp or "train_shape" not in order:
       return
@@ -388,8 +387,8 @@ class Pipeline:
     trial model of a scene of the set's first training object. The label stage's warm-up then
     finds them loaded or loading (``warp_kernels.compile_kernels`` compiles each module once per
     process). MuJoCo Warp generates its kernels from the model's geom types and options, not
-    its objects' shapes: the convex collision kernel (51 of the 116 s of kernel loads on a bare
-    H100, 2026-12-22) is one per pair of geom types, the same for every object of the set.
+    its objects' shapes: the convex collision kernel (the longest of the kernel loads) is one per
+    pair of geom types, the same for every object of the set.
     Once per pipeline; a failure here is only reported (the warm-up compiles what is missing)."""
     if self._warp_kernels is not None or self.recipe.label_job("label").backend != "warp":
       return
@@ -656,8 +655,8 @@ class Pipeline:
     idle), else when the first later stage begins. It waits for the labels to be final (with C
     MuJoCo labels the shape network trains beside the labelling). A training stage waits for its
     programs (``_wait_compiled_ahead``), evaluate and plan for the thread, then load them instead
-    of compiling (on an H100, vr101: train_dggn compiled for 28 of its 50 s budget, evaluate for
-    27 of 34 s). Only with the persistent cache on."""
+    of compiling (cold, these compiles took about half of an outcome stage's one-minute budget and
+    most of evaluate; docs/performance.md). Only with the persistent cache on."""
     import jax
     if not jax.config.jax_compilation_cache_dir or self._precompiler is not None:
       return
@@ -878,7 +877,7 @@ class Pipeline:
   def _plan_executor(self):
     """(executor, the test scenes it simulates) for plan: the simulator of the planners' poses over
     the test scenes the searches start in, made once per pipeline run (evaluate makes it and
-    starts its C MuJoCo workers, ~13 s on an H100 host's cores, while it scores on the GPU)."""
+    starts its C MuJoCo workers, seconds of start-up, while it scores on the GPU)."""
     if self._executor is None:
       from dggn_jax.sim.cli import _workdir_scenes
       from dggn_jax.sim.executor import SceneExecutor
