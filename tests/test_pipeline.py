@@ -681,3 +681,19 @@ def test_an_object_set_without_a_split_is_refused_before_rendering(tmp_path):
     pipe.run(["objects"])
   import_meshes(own, [mesh], "soap_box", names=["carton_val"], split="val")
   assert pipe.stage_objects() == {"objects": 3, "generated": False}
+
+
+@pytest.mark.parametrize("size", [33, 8, 96])
+def test_an_image_size_the_encoders_cannot_take_is_refused_at_load(size):
+  # (before: 33 rendered every scene, then failed in JAX with a shape error; 8 failed after rendering)
+  raw = {"render": {"image_size": size}, "model": {"image_size": size}}
+  with pytest.raises(ValueError, match=rf"\[model\]: image_size {size} must be a multiple of 64"):
+    recipe_from_dict(raw)
+  assert recipe_from_dict({"render": {"image_size": 64}, "model": {"image_size": 64}}).model.image_size == 64
+
+
+def test_a_bad_training_value_names_its_section():
+  with pytest.raises(ValueError, match=r"^\[shape\]: steps must be >= 1, got -5$"):
+    recipe_from_dict({"shape": {"steps": -5}})
+  with pytest.raises(ValueError, match=r"^\[baseline\]: learning_rate must be positive"):
+    recipe_from_dict({"baseline": {"learning_rate": -1.0}})

@@ -22,7 +22,12 @@ def from_dict(cls, d: dict, what: str):
     expected = _expected(hints.get(k), v)
     if expected:
       raise ValueError(f"{what} {k}: expected {expected}, got {v!r}")
-  return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+  try:
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+  except ValueError as e:  # the class's own checks name the field; say which table it is in
+    if str(e).startswith(what):
+      raise
+    raise ValueError(f"{what}: {e}") from None
 
 
 @functools.cache

@@ -66,6 +66,13 @@ class ModelConfig:
     if self.decoder_base * 2 ** len(self.decoder_widths) != res:
       raise ValueError(f"decoder_base {self.decoder_base} x 2^{len(self.decoder_widths)} must equal the "
                        f"grid resolution {res}")
+    for name in ("shape_widths", "state_widths"):  # the image encoders halve the image len + 1 times
+      step = 2 ** (len(getattr(self, name)) + 1)
+      if self.image_size < step or self.image_size % step:
+        raise ValueError(f"image_size {self.image_size} must be a multiple of {step} (at least {step} px): the "
+                         f"{name} encoder halves the image {len(getattr(self, name)) + 1} times; render e.g. "
+                         f"{max(step, self.image_size // step * step)} px images (recipe [render] and [model] "
+                         f"image_size), or give {name} fewer entries")
     if self.depth_mode not in ("hard", "blend", "expected"):
       raise ValueError(f"depth_mode must be hard, blend or expected, got {self.depth_mode!r}")
     if self.action_frame not in ("world", "camera"):
