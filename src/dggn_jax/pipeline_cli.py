@@ -107,7 +107,7 @@ def register(subparsers, name: str) -> None:
   if name == "quickstart":
     p = subparsers.add_parser("quickstart", formatter_class=fmt, help="the whole pipeline on the small built-in recipe",
                               description="Runs every stage of the built-in `quickstart` recipe (21 objects, "
-                              "small images, short training; 10-15 minutes on a 2-core CPU) and writes "
+                              "small images, short training; about 14 minutes on a 2-core CPU) and writes "
                               "WORKDIR/report/report.md.\n\n" + _USAGE)
     p.add_argument("--workdir", type=Path, default=Path("runs/quickstart"), help=_WORKDIR_HELP + "; default: runs/quickstart")
     p.set_defaults(func=_quickstart)
