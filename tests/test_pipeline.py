@@ -299,8 +299,11 @@ def test_tiny_pipeline_end_to_end(tmp_path, capsys):
   bare = tmp_path / "bare"  # labels alone, as `dggn label` leaves them
   bare.mkdir()
   (bare / "labels").symlink_to(work / "labels")
-  model, train = configs_for(_train_args("--workdir", str(bare), "--stage", "outcome", "--joint"), 32)
-  assert (model.image_size, model.shape_widths, model.hand.max_opening) == (32, ModelConfig().shape_widths, 0.09)
+  # (the standard model halves its images 6 times: 32 px renders are refused, with what to render)
+  with pytest.raises(ValueError, match="image_size 32 must be a multiple of 64"):
+    configs_for(_train_args("--workdir", str(bare), "--stage", "outcome", "--joint"), 32)
+  model, train = configs_for(_train_args("--workdir", str(bare), "--stage", "outcome", "--joint"), 128)
+  assert (model.image_size, model.shape_widths, model.hand.max_opening) == (128, ModelConfig().shape_widths, 0.09)
   assert train == TrainConfig(stage="outcome", freeze_shape=False)
   with pytest.raises(ValueError, match="renders in .* are 32 px but the model expects 64 px; give --image-size 32"):
     configs_for(_train_args("--workdir", str(bare), "--stage", "shape", "--image-size", "64"), 32)

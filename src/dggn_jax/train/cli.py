@@ -76,12 +76,14 @@ def configs_for(args, image_size: int):
   if recipe is not None:
     print(f"model and training settings: {stored} ([model], [{TRAIN_SECTIONS[args.model, args.stage]}]), "
           "flags over them")
-  model = recipe.model if recipe else ModelConfig(image_size=image_size)
   flags = {k: getattr(args, k) for k in _MODEL_FLAGS if getattr(args, k) is not None}
   if args.stage == "outcome":  # the outcome network draws the hand the grasps were labelled with
     from dggn_jax.data.shards import labelled_gripper
     flags["gripper"] = labelled_gripper(layout.labels_dir(args.workdir))
-  model = dataclasses.replace(model, use_geometry=args.model == "dggn", **flags)
+  flags["use_geometry"] = args.model == "dggn"
+  # one construction with the flags: a size the defaults cannot take may suit the flags' widths
+  model = dataclasses.replace(recipe.model, **flags) if recipe else \
+      ModelConfig(**{"image_size": image_size, **flags})
   if model.image_size != image_size:
     raise ValueError(f"the renders in {layout.renders_dir(args.workdir)} are {image_size} px but the model expects "
                      f"{model.image_size} px; give --image-size {image_size} or render at {model.image_size}")
