@@ -370,7 +370,7 @@ class Pipeline:
             "seeds_found": sum(c["seeds_found"] for c in counts),
             "seeds_unverified": sum(c.get("seeds_unverified", 0) for c in counts),
             "drawn": sum(c["drawn"] for c in counts),
-            "law": [self.recipe.label_job(which).pos_std, self.recipe.label_job(which).rot_std],
+            "law": self.recipe.perturbation_laws()["train" if which == "label" else "test"],
             "by_category": by_cat,
             "seconds_this_run": round(time.perf_counter() - t0, 2),
             **({"mjx": _mjx_summary(stats)} if stats.get("groups") else {})}

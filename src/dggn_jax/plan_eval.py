@@ -160,7 +160,8 @@ def pooled_row(rows: list[dict]) -> dict:
   category's mean success %, and under "spread" the std over seeds per column, the Wilson 95 %
   interval (in %) of the pooled "all" rate and its trials (searches x seeds); "seconds" is their sum."""
   cols = [c for c in rows[0] if c == "all" or c not in NOT_CATEGORIES]
-  out = {c: mean_std([r[c] for r in rows if c in r])[0] for c in cols}
+  spread = {c: mean_std([r[c] for r in rows if c in r]) for c in cols}
+  out = {c: m for c, (m, _) in spread.items()}
   searches = int(rows[0]["searches"])
   if any(int(r["searches"]) != searches for r in rows):
     raise ValueError("pooled_row needs rows of the same searches (one per training seed)")
@@ -170,7 +171,7 @@ def pooled_row(rows: list[dict]) -> dict:
   steps = [r["mean_steps_to_success"] for r in rows if r.get("mean_steps_to_success") is not None]
   out.update(searches=searches, successes=successes, seconds=round(sum(r.get("seconds", 0.0) for r in rows), 2),
              mean_steps_to_success=float(np.mean(steps)) if steps else None,
-             spread={"std": {c: mean_std([r[c] for r in rows if c in r])[1] for c in cols},
+             spread={"std": {c: sd for c, (_, sd) in spread.items()},
                      "interval": [100 * lo, 100 * hi], "trials": trials, "seeds": len(rows)})
   return out
 
